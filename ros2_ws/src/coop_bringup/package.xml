@@ -1,0 +1,18 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>coop_bringup</name>
+  <version>0.1.0</version>
+  <description>Shared parameter file and the case_study runner that starts the graph.</description>
+  <maintainer email="team@coop-manipulation.invalid">coop team</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>coop_sim</exec_depend>
+  <exec_depend>coop_ik</exec_depend>
+  <exec_depend>coop_control</exec_depend>
+  <exec_depend>coop_bag</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""Joint-space and object-space control laws; controller_node."""

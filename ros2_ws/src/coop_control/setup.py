@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+package_name = 'coop_control'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='coop team',
+    maintainer_email='team@coop-manipulation.invalid',
+    description='Joint-space and object-space control laws; controller_node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'controller_node = coop_control.controller_node:main'
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Closed-loop inverse kinematics on absolute and relative variables; ik_node."""

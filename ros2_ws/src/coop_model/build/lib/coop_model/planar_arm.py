@@ -1,0 +1,283 @@
+"""A planar n-link serial arm with revolute joints: kinematics and rigid-body dynamics.
+
+Conventions (case-study.md section 1): joint angle q_k is relative to the previous
+link, the absolute angle of link k is theta_k = q_1 + ... + q_k, theta = 0 points
+along +x, gravity g0 acts along -y.  The tip "pose" is (x, y, theta_n).
+
+The dynamics are those of the paper's arm model (9),
+``M(q) qdd + c(q, qd) + g(q) = tau - J^T(q) lambda``.  Each link k is a rigid body
+with mass m_k, centre of mass at distance lc_k from its joint along the link, and
+moment of inertia I_k about its centre of mass.  Using d'Alembert's principle,
+
+    M(q)     = sum_k  m_k Jv_k^T Jv_k + I_k Jw_k^T Jw_k
+    c(q, qd) = sum_k  m_k Jv_k^T (Jv_k' qd)        (planar: no gyroscopic term)
+    g(q)     = sum_k  m_k g0 Jv_k^T e_y
+
+where Jv_k, Jw_k are the Jacobians of the centre of mass of link k.
+
+The numeric kernels are plain functions over arrays compiled with numba, so that
+the simulator can call them inside its integrator without Python overhead; the
+:class:`PlanarArm` model bundles the parameters and offers them as methods.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "PlanarArm",
+    "forward_kinematics",
+    "tip_jacobian",
+    "tip_jdot_qd",
+    "mass_matrix",
+    "coriolis_vector",
+    "gravity_vector",
+    "joint_positions",
+]
+
+
+@njit(cache=True)
+def forward_kinematics(base: np.ndarray, lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Tip pose (x, y, theta_n) of the arm in world coordinates."""
+    theta = np.cumsum(q)
+    out = np.empty(3)
+    out[0] = base[0] + np.sum(lengths * np.cos(theta))
+    out[1] = base[1] + np.sum(lengths * np.sin(theta))
+    out[2] = theta[-1]
+    return out
+
+
+@njit(cache=True)
+def joint_positions(base: np.ndarray, lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Positions of the base, every joint and the tip, shape (n + 1, 2)."""
+    theta = np.cumsum(q)
+    n = q.size
+    points = np.empty((n + 1, 2))
+    points[0, 0] = base[0]
+    points[0, 1] = base[1]
+    for k in range(n):
+        points[k + 1, 0] = points[k, 0] + lengths[k] * np.cos(theta[k])
+        points[k + 1, 1] = points[k, 1] + lengths[k] * np.sin(theta[k])
+    return points
+
+
+@njit(cache=True)
+def tip_jacobian(lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Jacobian (3 x n) of the tip pose (x, y, theta_n) with respect to q."""
+    n = q.size
+    theta = np.cumsum(q)
+    sx = lengths * np.sin(theta)
+    cx = lengths * np.cos(theta)
+    jac = np.empty((3, n))
+    sum_s = 0.0
+    sum_c = 0.0
+    for i in range(n - 1, -1, -1):
+        sum_s += sx[i]
+        sum_c += cx[i]
+        jac[0, i] = -sum_s
+        jac[1, i] = sum_c
+        jac[2, i] = 1.0
+    return jac
+
+
+@njit(cache=True)
+def tip_jdot_qd(lengths: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """The term Jdot(q, qd) qd: the tip acceleration when qdd = 0 (centripetal part)."""
+    theta = np.cumsum(q)
+    omega2 = np.cumsum(qd) ** 2
+    out = np.empty(3)
+    out[0] = -np.sum(lengths * omega2 * np.cos(theta))
+    out[1] = -np.sum(lengths * omega2 * np.sin(theta))
+    out[2] = 0.0
+    return out
+
+
+@njit(cache=True)
+def _com_jacobians(lengths: np.ndarray, com: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Linear Jacobians of the link centres of mass, shape (n, 2, n): [k] is Jv_k."""
+    n = q.size
+    theta = np.cumsum(q)
+    s = np.sin(theta)
+    c = np.cos(theta)
+    jv = np.zeros((n, 2, n))
+    for k in range(n):
+        # d p_ck / d q_i = sum_{j=i}^{k-1} L_j e_perp(theta_j) + lc_k e_perp(theta_k), i <= k
+        acc_x = -com[k] * s[k]
+        acc_y = com[k] * c[k]
+        for i in range(k, -1, -1):
+            if i < k:
+                acc_x -= lengths[i] * s[i]
+                acc_y += lengths[i] * c[i]
+            jv[k, 0, i] = acc_x
+            jv[k, 1, i] = acc_y
+    return jv
+
+
+@njit(cache=True)
+def mass_matrix(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray,
+                inertia: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Joint-space inertia matrix M(q) of (9), symmetric positive definite (n x n)."""
+    n = q.size
+    jv = _com_jacobians(lengths, com, q)
+    out = np.zeros((n, n))
+    for k in range(n):
+        out += mass[k] * (jv[k].T @ jv[k])
+        # Jw_k = [1, ..., 1 (k + 1 times), 0, ...]
+        out[: k + 1, : k + 1] += inertia[k]
+    return out
+
+
+@njit(cache=True)
+def coriolis_vector(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray,
+                    q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Coriolis and centrifugal torques c(q, qd) of (9)."""
+    n = q.size
+    theta = np.cumsum(q)
+    omega2 = np.cumsum(qd) ** 2
+    s = np.sin(theta)
+    c = np.cos(theta)
+    jv = _com_jacobians(lengths, com, q)
+    out = np.zeros(n)
+    ax_base = 0.0
+    ay_base = 0.0
+    for k in range(n):
+        # acceleration of the centre of mass of link k at qdd = 0
+        ax = ax_base - com[k] * omega2[k] * c[k]
+        ay = ay_base - com[k] * omega2[k] * s[k]
+        out += mass[k] * (jv[k, 0] * ax + jv[k, 1] * ay)
+        ax_base -= lengths[k] * omega2[k] * c[k]
+        ay_base -= lengths[k] * omega2[k] * s[k]
+    return out
+
+
+@njit(cache=True)
+def gravity_vector(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray,
+                   gravity: float, q: np.ndarray) -> np.ndarray:
+    """Gravity torques g(q) of (9), gravity of magnitude ``gravity`` along -y."""
+    n = q.size
+    jv = _com_jacobians(lengths, com, q)
+    out = np.zeros(n)
+    for k in range(n):
+        out += mass[k] * gravity * jv[k, 1]
+    return out
+
+
+@njit(cache=True)
+def potential_energy(base: np.ndarray, lengths: np.ndarray, com: np.ndarray,
+                     mass: np.ndarray, gravity: float, q: np.ndarray) -> float:
+    """Gravitational potential energy of the links (zero at y = 0)."""
+    theta = np.cumsum(q)
+    y = base[1]
+    energy = 0.0
+    for k in range(q.size):
+        energy += mass[k] * gravity * (y + com[k] * np.sin(theta[k]))
+        y += lengths[k] * np.sin(theta[k])
+    return energy
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+@dataclass(frozen=True, eq=False)
+class PlanarArm:
+    """Model of one planar arm: parameters only, never mutated (states are arrays).
+
+    ``lengths``, ``com`` (joint to centre of mass), ``mass`` and ``inertia`` (about
+    the centre of mass) are arrays of n link values; ``base`` is the world position
+    of joint 1; ``gravity`` is g0 (acting along -y).
+    """
+
+    base: np.ndarray
+    lengths: np.ndarray
+    com: np.ndarray
+    mass: np.ndarray
+    inertia: np.ndarray
+    gravity: float
+
+    def __post_init__(self) -> None:
+        for name in ("base", "lengths", "com", "mass", "inertia"):
+            value = np.array(getattr(self, name), dtype=float)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "gravity", float(self.gravity))
+        if self.base.shape != (2,):
+            raise ValueError(f"arm base must have 2 coordinates, got {self.base.tolist()}")
+        n = self.lengths.size
+        for name in ("com", "mass", "inertia"):
+            if getattr(self, name).shape != (n,):
+                raise ValueError(f"arm {name} must have {n} values (one per link), "
+                                 f"got {getattr(self, name).tolist()}")
+
+    @property
+    def dof(self) -> int:
+        """Number of joints n."""
+        return int(self.lengths.size)
+
+    def forward_kinematics(self, q: np.ndarray) -> np.ndarray:
+        """Tip pose (x, y, theta_n)."""
+        return forward_kinematics(self.base, self.lengths, np.asarray(q, dtype=float))
+
+    def joint_positions(self, q: np.ndarray) -> np.ndarray:
+        """Base, joint and tip positions, shape (n + 1, 2), e.g. for drawing."""
+        return joint_positions(self.base, self.lengths, np.asarray(q, dtype=float))
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Tip Jacobian J_j (3 x n) of (9)."""
+        return tip_jacobian(self.lengths, np.asarray(q, dtype=float))
+
+    def jdot_qd(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Jdot qd, the tip acceleration at zero joint acceleration."""
+        return tip_jdot_qd(self.lengths, np.asarray(q, dtype=float), np.asarray(qd, dtype=float))
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) of (9)."""
+        return mass_matrix(self.lengths, self.com, self.mass, self.inertia,
+                           np.asarray(q, dtype=float))
+
+    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """c(q, qd) of (9)."""
+        return coriolis_vector(self.lengths, self.com, self.mass,
+                               np.asarray(q, dtype=float), np.asarray(qd, dtype=float))
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """g(q) of (9)."""
+        return gravity_vector(self.lengths, self.com, self.mass, self.gravity,
+                              np.asarray(q, dtype=float))
+
+    def potential_energy(self, q: np.ndarray) -> float:
+        """Potential energy of the links in gravity."""
+        return potential_energy(self.base, self.lengths, self.com, self.mass, self.gravity,
+                                np.asarray(q, dtype=float))
+
+    def kinetic_energy(self, q: np.ndarray, qd: np.ndarray) -> float:
+        """Kinetic energy 1/2 qd^T M(q) qd."""
+        qd = np.asarray(qd, dtype=float)
+        return 0.5 * float(qd @ self.mass_matrix(q) @ qd)
+
+    def inverse_kinematics(self, tip_pose: np.ndarray, elbow_sign: float) -> np.ndarray:
+        """Analytic inverse kinematics of a 3-link arm for a tip pose (x, y, theta_3).
+
+        ``elbow_sign`` selects the branch: the sign of q_2 (case-study.md section 5).
+        Raises ValueError when the pose is out of reach.
+        """
+        if self.dof != 3:
+            raise ValueError(f"analytic inverse kinematics needs 3 links, this arm has {self.dof}")
+        x, y, theta = (float(v) for v in tip_pose)
+        l1, l2, l3 = self.lengths
+        wx = x - l3 * np.cos(theta) - self.base[0]
+        wy = y - l3 * np.sin(theta) - self.base[1]
+        cos_q2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+        if not -1.0 <= cos_q2 <= 1.0:
+            distance = float(np.hypot(wx, wy))
+            raise ValueError(
+                f"tip pose ({x:.6g}, {y:.6g}, {theta:.6g}) is out of reach: the wrist is "
+                f"{distance:.6g} m from the base, reachable range is "
+                f"[{abs(l1 - l2):.6g}, {l1 + l2:.6g}] m")
+        q2 = float(np.copysign(np.arccos(cos_q2), elbow_sign))
+        q1 = float(np.arctan2(wy, wx) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2)))
+        q1 = _wrap(q1)
+        q3 = _wrap(theta - q1 - q2)
+        return np.array([q1, q2, q3])

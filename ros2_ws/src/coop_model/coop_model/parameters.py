@@ -1,0 +1,240 @@
+"""Parameters of the case study, read from one ROS 2 parameter file, validated.
+
+The file has the layout ``ros2 run ... --params-file`` takes: a ``/**:`` section
+shared by every node and per-node sections, each holding ``ros__parameters``.
+Nested mappings are flattened with dots (``arm.link_lengths``), as ROS 2 does.
+
+Every value a user can hand in goes through the validators below; a missing,
+non-finite, non-positive or wrongly sized value is a :class:`ParameterError`
+naming the field and the value.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+__all__ = [
+    "ParameterError",
+    "default_parameter_file",
+    "load_parameter_file",
+    "require_scalar",
+    "require_vector",
+    "require_choice",
+    "ArmParameters",
+    "ObjectParameters",
+    "Gains",
+    "CaseStudyParameters",
+]
+
+
+class ParameterError(ValueError):
+    """A parameter is missing or has a value that cannot be used."""
+
+
+def default_parameter_file() -> Path:
+    """The project's parameter file, ``coop_bringup/config/case_study.yaml``.
+
+    Found through the ament index where ``coop_bringup`` is installed (colcon, or a
+    venv with AMENT_PREFIX_PATH set), else in the source tree beside this package
+    (the editable install of ``make setup``).
+    """
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory("coop_bringup")) / "config" / "case_study.yaml"
+    except (ImportError, LookupError, OSError):  # not installed, not indexed, no index set
+        pass
+    return Path(__file__).resolve().parents[2] / "coop_bringup" / "config" / "case_study.yaml"
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def load_parameter_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
+    """Read a ROS 2 parameter file: the ``/**`` section merged with ``node_name``'s.
+
+    Returns the flattened parameters.  A missing or unreadable file, a file that is
+    not such a mapping, or a section without ``ros__parameters`` is a ParameterError.
+    """
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ParameterError(f"parameter file {path}: cannot read it ({exc.strerror})") from exc
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"parameter file {path}: not valid YAML ({exc})") from exc
+    if not isinstance(document, Mapping):
+        raise ParameterError(f"parameter file {path}: expected a mapping of node sections, "
+                             f"got {type(document).__name__}")
+    sections = ["/**"]
+    if node_name:
+        sections += [node_name.lstrip("/"), "/" + node_name.lstrip("/")]
+    merged: dict[str, Any] = {}
+    for section in sections:
+        if section not in document:
+            continue
+        body = document[section]
+        if not isinstance(body, Mapping) or not isinstance(body.get("ros__parameters"), Mapping):
+            raise ParameterError(f"parameter file {path}: section '{section}' has no "
+                                 f"'ros__parameters' mapping")
+        merged.update(_flatten(body["ros__parameters"]))
+    return merged
+
+
+def _lookup(params: Mapping[str, Any], key: str) -> Any:
+    if key not in params:
+        raise ParameterError(f"parameter '{key}' is missing")
+    return params[key]
+
+
+def require_scalar(params: Mapping[str, Any], key: str, *, positive: bool = True,
+                   nonnegative: bool = False) -> float:
+    """A finite number; positive unless told otherwise."""
+    value = _lookup(params, key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"parameter '{key}' must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ParameterError(f"parameter '{key}' must be finite, got {value!r}")
+    if positive and not nonnegative and number <= 0.0:
+        raise ParameterError(f"parameter '{key}' must be positive, got {value!r}")
+    if nonnegative and number < 0.0:
+        raise ParameterError(f"parameter '{key}' must not be negative, got {value!r}")
+    return number
+
+
+def require_vector(params: Mapping[str, Any], key: str, size: int, *,
+                   positive: bool = False) -> np.ndarray:
+    """A list of ``size`` finite numbers (all positive when ``positive``)."""
+    value = _lookup(params, key)
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise ParameterError(f"parameter '{key}' must be a list of {size} numbers, got {value!r}")
+    items = list(value)
+    if len(items) != size:
+        raise ParameterError(f"parameter '{key}' must have {size} values, "
+                             f"got {len(items)}: {items!r}")
+    if any(isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer))
+           for v in items):
+        raise ParameterError(f"parameter '{key}' must hold numbers only, got {items!r}")
+    array = np.array(items, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise ParameterError(f"parameter '{key}' must be finite, got {items!r}")
+    if positive and np.any(array <= 0.0):
+        raise ParameterError(f"parameter '{key}' must be positive, got {items!r}")
+    return array
+
+
+def require_choice(params: Mapping[str, Any], key: str, choices: tuple[str, ...]) -> str:
+    """One of a fixed set of strings."""
+    value = _lookup(params, key)
+    if value not in choices:
+        raise ParameterError(f"parameter '{key}' must be one of {', '.join(choices)}; "
+                             f"got {value!r}")
+    return str(value)
+
+
+@dataclass(frozen=True, eq=False)
+class ArmParameters:
+    """Link table of one arm (both arms are equal): lengths L_k, joint-to-centre-of-mass
+    distances l_ck, masses m_k and inertias I_k about the centre of mass."""
+
+    link_lengths: np.ndarray
+    link_com: np.ndarray
+    link_mass: np.ndarray
+    link_inertia: np.ndarray
+
+    @classmethod
+    def from_parameters(cls, params: Mapping[str, Any]) -> "ArmParameters":
+        lengths = require_vector(params, "arm.link_lengths", len(_lookup_list(params, "arm.link_lengths")),
+                                 positive=True)
+        n = lengths.size
+        com = require_vector(params, "arm.link_com", n, positive=True)
+        for k in range(n):
+            if com[k] > lengths[k]:
+                raise ParameterError(f"parameter 'arm.link_com' must lie on the links "
+                                     f"(at most arm.link_lengths), got {com.tolist()}")
+        return cls(lengths, com,
+                   require_vector(params, "arm.link_mass", n, positive=True),
+                   require_vector(params, "arm.link_inertia", n, positive=True))
+
+
+def _lookup_list(params: Mapping[str, Any], key: str) -> list:
+    value = _lookup(params, key)
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) == 0:
+        raise ParameterError(f"parameter '{key}' must be a non-empty list of numbers, "
+                             f"got {value!r}")
+    return list(value)
+
+
+@dataclass(frozen=True)
+class ObjectParameters:
+    """The disk: mass m_o, moment of inertia I_o about its centre, radius."""
+
+    mass: float
+    inertia: float
+    radius: float
+
+
+@dataclass(frozen=True, eq=False)
+class Gains:
+    """Diagonals of K_p (10), K_D (10, 15) and K (15)."""
+
+    kp: np.ndarray
+    kd: np.ndarray
+    k_object: np.ndarray
+
+    @classmethod
+    def from_parameters(cls, params: Mapping[str, Any], n_joints: int) -> "Gains":
+        return cls(require_vector(params, "gains.kp", n_joints, positive=True),
+                   require_vector(params, "gains.kd", n_joints, positive=True),
+                   require_vector(params, "gains.k_object", 3, positive=True))
+
+
+@dataclass(frozen=True, eq=False)
+class CaseStudyParameters:
+    """The shared (``/**``) parameters: the two-arm system, the nominal object, the
+    nominal initial configuration and the gains (case-study.md sections 1, 3, 5)."""
+
+    gravity: float
+    control_period: float
+    arm: ArmParameters
+    bases: np.ndarray
+    object: ObjectParameters
+    initial_joint_positions: np.ndarray
+    initial_object_pose: np.ndarray
+    gains: Gains
+
+    @classmethod
+    def from_parameters(cls, params: Mapping[str, Any]) -> "CaseStudyParameters":
+        arm = ArmParameters.from_parameters(params)
+        n = 2 * arm.link_lengths.size
+        return cls(
+            gravity=require_scalar(params, "gravity"),
+            control_period=require_scalar(params, "control_period"),
+            arm=arm,
+            bases=np.vstack([require_vector(params, "arm1_base", 2),
+                             require_vector(params, "arm2_base", 2)]),
+            object=ObjectParameters(require_scalar(params, "object.mass"),
+                                    require_scalar(params, "object.inertia"),
+                                    require_scalar(params, "object.radius")),
+            initial_joint_positions=require_vector(params, "initial.joint_positions", n),
+            initial_object_pose=require_vector(params, "initial.object_pose", 3),
+            gains=Gains.from_parameters(params, n),
+        )
+
+    @classmethod
+    def from_file(cls, path: str | Path, node_name: str | None = None) -> "CaseStudyParameters":
+        """Load and validate the shared parameters of a parameter file."""
+        return cls.from_parameters(load_parameter_file(path, node_name))

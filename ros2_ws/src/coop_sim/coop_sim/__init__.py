@@ -1,0 +1,1 @@
+"""Closed-chain dynamics of two arms grasping a disk; sim_node."""
