@@ -28,6 +28,8 @@ from numba import njit
 
 __all__ = [
     "PlanarArm",
+    "arm_dynamics",
+    "potential_energy",
     "forward_kinematics",
     "tip_jacobian",
     "tip_jdot_qd",
@@ -95,73 +97,64 @@ def tip_jdot_qd(lengths: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarra
 
 
 @njit(cache=True)
-def _com_jacobians(lengths: np.ndarray, com: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Linear Jacobians of the link centres of mass, shape (n, 2, n): [k] is Jv_k."""
+def arm_dynamics(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray, inertia: np.ndarray,
+                 gravity: float, q: np.ndarray, qd: np.ndarray):
+    """M(q), c(q, qd) and g(q) of (9) in one pass over the links (the simulator's kernel).
+
+    With Jv_k the Jacobian of the centre of mass of link k, whose column i <= k is
+    sum_{j=i}^{k-1} L_j e_perp(theta_j) + lc_k e_perp(theta_k), and a_k its
+    acceleration at qdd = 0:  M = sum m_k Jv_k^T Jv_k + I_k Jw_k^T Jw_k,
+    c = sum m_k Jv_k^T a_k,  g = sum m_k g0 Jv_k^T e_y.
+    """
     n = q.size
     theta = np.cumsum(q)
+    omega2 = np.cumsum(qd) ** 2
     s = np.sin(theta)
     c = np.cos(theta)
-    jv = np.zeros((n, 2, n))
+    big_m = np.zeros((n, n))
+    bias_c = np.zeros(n)
+    bias_g = np.zeros(n)
+    jvx = np.empty(n)
+    jvy = np.empty(n)
+    ax_joint = 0.0  # acceleration of joint k at qdd = 0
+    ay_joint = 0.0
     for k in range(n):
-        # d p_ck / d q_i = sum_{j=i}^{k-1} L_j e_perp(theta_j) + lc_k e_perp(theta_k), i <= k
         acc_x = -com[k] * s[k]
         acc_y = com[k] * c[k]
         for i in range(k, -1, -1):
             if i < k:
                 acc_x -= lengths[i] * s[i]
                 acc_y += lengths[i] * c[i]
-            jv[k, 0, i] = acc_x
-            jv[k, 1, i] = acc_y
-    return jv
+            jvx[i] = acc_x
+            jvy[i] = acc_y
+        ax = ax_joint - com[k] * omega2[k] * c[k]
+        ay = ay_joint - com[k] * omega2[k] * s[k]
+        for i in range(k + 1):
+            for l in range(k + 1):
+                big_m[i, l] += mass[k] * (jvx[i] * jvx[l] + jvy[i] * jvy[l]) + inertia[k]
+            bias_c[i] += mass[k] * (jvx[i] * ax + jvy[i] * ay)
+            bias_g[i] += mass[k] * gravity * jvy[i]
+        ax_joint -= lengths[k] * omega2[k] * c[k]
+        ay_joint -= lengths[k] * omega2[k] * s[k]
+    return big_m, bias_c, bias_g
 
 
-@njit(cache=True)
 def mass_matrix(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray,
                 inertia: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Joint-space inertia matrix M(q) of (9), symmetric positive definite (n x n)."""
-    n = q.size
-    jv = _com_jacobians(lengths, com, q)
-    out = np.zeros((n, n))
-    for k in range(n):
-        out += mass[k] * (jv[k].T @ jv[k])
-        # Jw_k = [1, ..., 1 (k + 1 times), 0, ...]
-        out[: k + 1, : k + 1] += inertia[k]
-    return out
+    return arm_dynamics(lengths, com, mass, inertia, 0.0, q, np.zeros_like(q))[0]
 
 
-@njit(cache=True)
 def coriolis_vector(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray,
                     q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """Coriolis and centrifugal torques c(q, qd) of (9)."""
-    n = q.size
-    theta = np.cumsum(q)
-    omega2 = np.cumsum(qd) ** 2
-    s = np.sin(theta)
-    c = np.cos(theta)
-    jv = _com_jacobians(lengths, com, q)
-    out = np.zeros(n)
-    ax_base = 0.0
-    ay_base = 0.0
-    for k in range(n):
-        # acceleration of the centre of mass of link k at qdd = 0
-        ax = ax_base - com[k] * omega2[k] * c[k]
-        ay = ay_base - com[k] * omega2[k] * s[k]
-        out += mass[k] * (jv[k, 0] * ax + jv[k, 1] * ay)
-        ax_base -= lengths[k] * omega2[k] * c[k]
-        ay_base -= lengths[k] * omega2[k] * s[k]
-    return out
+    return arm_dynamics(lengths, com, mass, np.zeros_like(mass), 0.0, q, qd)[1]
 
 
-@njit(cache=True)
 def gravity_vector(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray,
                    gravity: float, q: np.ndarray) -> np.ndarray:
     """Gravity torques g(q) of (9), gravity of magnitude ``gravity`` along -y."""
-    n = q.size
-    jv = _com_jacobians(lengths, com, q)
-    out = np.zeros(n)
-    for k in range(n):
-        out += mass[k] * gravity * jv[k, 1]
-    return out
+    return arm_dynamics(lengths, com, mass, np.zeros_like(mass), gravity, q, np.zeros_like(q))[2]
 
 
 @njit(cache=True)

@@ -1,0 +1,176 @@
+"""The simulator core: a closed-chain model built once, a state, ``step(tau, dt)``.
+
+Mirrors MuJoCo's model/data split: :class:`ClosedChainSimulator` holds an immutable
+:class:`~coop_model.CooperativeModel` (with the *true* object radius) and a state it
+advances.  Invalid input raises and leaves the state as it was.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from coop_model.cooperative import ELBOW_SIGNS, CooperativeModel
+from coop_model.kinetostatics import internal_wrench, reported_wrench, rotation
+
+from . import closed_chain
+from .closed_chain import ChainArrays
+
+__all__ = ["SimState", "SimOutputs", "ClosedChainSimulator", "chain_arrays"]
+
+
+@dataclass(frozen=True, eq=False)
+class SimState:
+    """The simulated system at time t: joints, object pose (x, y, phi) and twist."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    object_pose: np.ndarray
+    object_twist: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class SimOutputs:
+    """Ground-truth wrenches at the current state under the held torque (§2, §6).
+
+    ``tip_wrenches[j]`` is lambda_j, the wrench end effector j exerts on the object
+    (world axes, at the tip; what an ideal wrist sensor reads); ``reported_wrenches[j]``
+    is h_j = G_j^T lambda_j at the object centre; ``internal_wrench`` is h_i of (3).
+    """
+
+    tip_wrenches: np.ndarray
+    reported_wrenches: np.ndarray
+    internal_wrench: np.ndarray
+    torque: np.ndarray
+
+
+def chain_arrays(model: CooperativeModel) -> ChainArrays:
+    """The model's parameters in the array form of the compiled kernels."""
+    arms = model.arms
+    if arms[0].dof != arms[1].dof:
+        raise ValueError("the closed-chain kernels take two arms with the same number of joints")
+    return ChainArrays(
+        bases=np.array([a.base for a in arms]),
+        lengths=np.array([a.lengths for a in arms]),
+        com=np.array([a.com for a in arms]),
+        mass=np.array([a.mass for a in arms]),
+        inertia=np.array([a.inertia for a in arms]),
+        grasp_points=np.array(model.grasp_points, dtype=float),
+        grasp_angles=np.array(model.grasp_angles, dtype=float),
+        object_mass=float(model.object_mass),
+        object_inertia=float(model.object_inertia),
+        gravity=float(model.gravity),
+    )
+
+
+class ClosedChainSimulator:
+    """Exact closed-chain dynamics of two arms holding a disk (case-study.md §6).
+
+    The state vector is (q, p_o, phi_o, qd, v_o).  Construct it with
+    :meth:`assembled` to start at rest on the true grasp points (§5).
+    """
+
+    def __init__(self, model: CooperativeModel, q: np.ndarray, object_pose: np.ndarray,
+                 qd: np.ndarray | None = None, object_twist: np.ndarray | None = None,
+                 t: float = 0.0) -> None:
+        self.model = model
+        self._arrays = chain_arrays(model)
+        n = model.n_joints
+        q = _vector("q", q, n)
+        object_pose = _vector("object_pose", object_pose, 3)
+        qd = np.zeros(n) if qd is None else _vector("qd", qd, n)
+        object_twist = np.zeros(3) if object_twist is None else _vector("object_twist", object_twist, 3)
+        x = np.concatenate([q, object_pose, qd, object_twist])
+        violation = np.max(np.abs(closed_chain.constraint_residual(self._arrays, x)))
+        if violation > 1e-6:
+            raise ValueError(f"initial state violates the grasp constraints by {violation:.3g}: "
+                             f"the tips are not on the object's grasp points")
+        for _ in range(3):  # Gauss-Newton: from the 1e-6 admitted here to rounding
+            x = closed_chain.project(self._arrays, x)
+        self._x = x
+        self._t = float(t)
+        self._tau = np.zeros(n)
+
+    @classmethod
+    def assembled(cls, model: CooperativeModel, object_pose: np.ndarray,
+                  elbow_signs: tuple[float, float] = ELBOW_SIGNS) -> "ClosedChainSimulator":
+        """At rest with the object at ``object_pose`` and each arm on its grasp point,
+        found by the arm's analytic IK on the given elbow branch (§5).  A pose out of
+        reach is a ValueError naming the arm."""
+        object_pose = _vector("object_pose", object_pose, 3)
+        return cls(model, model.assemble(object_pose, elbow_signs), object_pose)
+
+    @property
+    def state(self) -> SimState:
+        """A copy of the current state."""
+        n = self.model.n_joints
+        x = self._x
+        return SimState(self._t, x[:n].copy(), x[n + 3:2 * n + 3].copy(), x[n:n + 3].copy(),
+                        x[2 * n + 3:].copy())
+
+    @property
+    def t(self) -> float:
+        """Simulated time (s)."""
+        return self._t
+
+    @property
+    def torque(self) -> np.ndarray:
+        """The torque currently held (the last one stepped with)."""
+        return self._tau.copy()
+
+    def step(self, tau: np.ndarray, dt: float) -> None:
+        """Advance by dt with ``tau`` held constant (zero-order hold).
+
+        A torque of the wrong size or with a non-finite entry, or a non-positive dt,
+        raises ValueError and changes nothing.
+        """
+        tau = _vector("torque", tau, self.model.n_joints)
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"time step must be positive and finite, got {dt!r}")
+        try:
+            x = closed_chain.rk4_step(self._arrays, self._x, tau, float(dt))
+        except ZeroDivisionError as exc:
+            raise ValueError(f"the constraint system became singular at t = {self._t:.6g} s "
+                             f"({exc}); state left unchanged") from None
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"integration diverged at t = {self._t:.6g} s; state left unchanged")
+        self._x = x
+        self._t += float(dt)
+        self._tau = tau
+        self.__dict__.pop("outputs", None)
+
+    @cached_property
+    def outputs(self) -> SimOutputs:
+        """Tip, reported and internal wrenches at the current state under the held torque."""
+        _, lam = closed_chain.derivative(self._arrays, self._x, self._tau)
+        pose = self._x[self.model.n_joints:self.model.n_joints + 3]
+        rot = rotation(float(pose[2]))
+        reported = np.vstack([reported_wrench(lam[j], rot @ self.model.grasp_points[j])
+                              for j in range(2)])
+        return SimOutputs(lam.copy(), reported, internal_wrench(reported[0], reported[1]),
+                          self._tau.copy())
+
+    def energy(self) -> float:
+        """Total mechanical energy (kinetic + gravitational) of arms and object."""
+        return float(closed_chain.energy(self._arrays, self._x))
+
+    def constraint_violation(self) -> tuple[float, float]:
+        """Worst grasp-constraint violation: (position in m, angle in rad)."""
+        residual = closed_chain.constraint_residual(self._arrays, self._x).reshape(2, 3)
+        return float(np.max(np.abs(residual[:, :2]))), float(np.max(np.abs(residual[:, 2])))
+
+
+def _vector(name: str, value, size: int) -> np.ndarray:
+    """A private float copy of ``value`` if it is ``size`` finite numbers, else ValueError."""
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
+    if array.shape != (size,):
+        raise ValueError(f"{name} must have {size} values, got shape {array.shape}: "
+                         f"{array.tolist()!r}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must be finite, got {array.tolist()!r}")
+    return array
