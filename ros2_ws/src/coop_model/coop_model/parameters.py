@@ -11,7 +11,7 @@ naming the field and the value.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -187,19 +187,55 @@ class ObjectParameters:
     radius: float
 
 
+#: Defaults of the internal-force loop of the ``object_space_force`` law (issue 7),
+#: used when a parameter file has no ``gains.kf`` / ``gains.ki`` /
+#: ``gains.force_integral_limit`` / ``gains.squeeze`` (older files keep working).
+FORCE_LOOP_DEFAULTS: dict[str, tuple[float, ...]] = {
+    "kf": (0.2, 0.2, 0.2),                        # N/N (dimensionless), per (fx, fy, mz)
+    "ki": (300.0, 300.0, 300.0),                  # 1/s
+    "force_integral_limit": (50.0, 50.0, 5.0),    # N, N, N m (anti-windup clamp)
+    "squeeze": (0.0, 0.0, 0.0),                   # N, N, N m, object frame
+}
+
+
+def _force_default(name: str):
+    return lambda: np.array(FORCE_LOOP_DEFAULTS[name], dtype=float)
+
+
 @dataclass(frozen=True, eq=False)
 class Gains:
-    """Diagonals of K_p (10), K_D (10, 15) and K (15)."""
+    """Diagonals of K_p (10), K_D (10, 15) and K (15), and the internal-force loop of
+    the ``object_space_force`` law: diagonals of its proportional ``kf`` (N/N) and
+    integral ``ki`` (1/s) gains, the anti-windup clamp ``force_integral_limit`` of
+    its integrator (N, N, N m) and the desired internal wrench ``squeeze`` (fx, fy, mz
+    in the object frame; the parameter may be a scalar s, meaning (s, 0, 0): a normal
+    force s along the grasp axis, positive = compression).  The force-loop fields
+    are optional (defaults :data:`FORCE_LOOP_DEFAULTS`)."""
 
     kp: np.ndarray
     kd: np.ndarray
     k_object: np.ndarray
+    kf: np.ndarray = field(default_factory=_force_default("kf"))
+    ki: np.ndarray = field(default_factory=_force_default("ki"))
+    force_integral_limit: np.ndarray = field(default_factory=_force_default("force_integral_limit"))
+    squeeze: np.ndarray = field(default_factory=_force_default("squeeze"))
 
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any], n_joints: int) -> "Gains":
+        optional = {}
+        for name in ("kf", "ki", "force_integral_limit"):
+            if f"gains.{name}" in params:
+                optional[name] = require_vector(params, f"gains.{name}", 3, positive=True)
+        if "gains.squeeze" in params:
+            value = params["gains.squeeze"]
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                number = require_scalar(params, "gains.squeeze", positive=False)
+                optional["squeeze"] = np.array([number, 0.0, 0.0])
+            else:
+                optional["squeeze"] = require_vector(params, "gains.squeeze", 3)
         return cls(require_vector(params, "gains.kp", n_joints, positive=True),
                    require_vector(params, "gains.kd", n_joints, positive=True),
-                   require_vector(params, "gains.k_object", 3, positive=True))
+                   require_vector(params, "gains.k_object", 3, positive=True), **optional)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,154 @@
+"""The node graph of the case study in one process, on one events executor.
+
+:class:`InProcessGraph` builds the simulator (``autostart:=false``), IK and
+controller nodes in their own rclpy context (so tests can build several graphs),
+plus any extra nodes (a recorder), waits until every subscriber has discovered its
+publishers and the controller holds the reference, then starts the simulator and
+spins until it has run ``duration`` seconds of simulated time.
+
+A law switch requested for time T is applied between two callbacks, right after the
+simulator publishes the first state with t_k >= T and before the controller answers
+it, which is exactly what the ROS-free loop (:mod:`coop_bringup.closed_loop`) does.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from coop_control.controller_node import ControllerNode
+from coop_ik.ik_node import IkNode
+from coop_model.ros_support import make_executor
+from coop_sim.sim_node import SimNode
+
+__all__ = ["InProcessGraph", "GraphTimeout", "parameters"]
+
+
+class GraphTimeout(RuntimeError):
+    """The graph did not come up, or did not finish, in the time allowed."""
+
+
+def parameters(values: dict[str, Any]) -> list[Parameter]:
+    """rclpy parameter overrides from a plain mapping."""
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+@dataclass
+class InProcessGraph:
+    """Simulator, IK and controller in one process (see the module docstring).
+
+    ``sim``, ``ik`` and ``controller`` are per-node parameter overrides; ``extra_nodes``
+    are factories ``f(context) -> Node`` started with the graph (e.g. a recorder).
+    """
+
+    law: str = "joint_space"
+    duration: float = 2.0
+    sim: dict[str, Any] = field(default_factory=dict)
+    ik: dict[str, Any] = field(default_factory=dict)
+    controller: dict[str, Any] = field(default_factory=dict)
+    extra_nodes: Sequence[Callable[[Context], Node]] = ()
+    with_controller: bool = True
+
+    def __post_init__(self) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.executor = make_executor(self.context)
+        self.nodes: list[Node] = []
+        try:
+            self.ik_node = self._add(IkNode, {"use_sim_time": True, **self.ik})
+            self.controller_node = (self._add(ControllerNode, {"use_sim_time": True,
+                                                                "control_law": self.law,
+                                                                **self.controller})
+                                    if self.with_controller else None)
+            self.extras = [self._track(factory(self.context)) for factory in self.extra_nodes]
+            self.sim_node = self._add(SimNode, {"autostart": False, "duration": self.duration,
+                                                **self.sim})
+        except BaseException:
+            self.close()
+            raise
+
+    def _track(self, node: Node) -> Node:
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def _add(self, cls, overrides: dict[str, Any]) -> Node:
+        return self._track(cls(context=self.context, parameter_overrides=parameters(overrides)))
+
+    # ------------------------------------------------------------------ running
+    def spin_until(self, done: Callable[[], bool], timeout: float, what: str) -> None:
+        """Process callbacks until ``done()``; GraphTimeout after ``timeout`` wall s."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > deadline:
+                raise GraphTimeout(f"{what}: not done after {timeout} s")
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def discovered(self) -> bool:
+        """Every subscription of the graph's nodes has matched all its publishers."""
+        for node in self.nodes:
+            for subscription in node.subscriptions:
+                if subscription.topic_name in ("/parameter_events",):
+                    continue
+                publishers = node.count_publishers(subscription.topic_name)
+                if publishers and subscription.get_publisher_count() < publishers:
+                    return False
+        if self.controller_node is not None:
+            if self.controller_node._plan is None:
+                return False
+            if self.sim_node.count_publishers("effort_commands") < 1:
+                return False
+        return True
+
+    def run(self, switches: Iterable[tuple[float, str]] = (), timeout: float = 600.0,
+            progress: Callable[[float], None] | None = None, startup_timeout: float = 30.0) -> None:
+        """Start the simulator once the graph is discovered; run to ``duration``.
+
+        ``switches``: (time, law) pairs applied as the module docstring says;
+        ``progress(t)`` is called with the simulated time now and then.
+        """
+        self.spin_until(self.discovered, startup_timeout, "graph discovery")
+        pending = sorted(switches)
+        self.sim_node.start()
+        deadline = time.monotonic() + timeout
+        last_report = 0.0
+        while not self.sim_node.finished:
+            if time.monotonic() > deadline:
+                raise GraphTimeout(f"simulation not finished after {timeout} s "
+                                   f"(t = {self.sim_node.simulator.t:.3f} s)")
+            self.executor.spin_once(timeout_sec=0.01)
+            t = self.sim_node.simulator.t
+            while pending and t >= pending[0][0] - 1e-9 and self.controller_node is not None:
+                _, law = pending.pop(0)
+                result = self.controller_node.set_parameters([Parameter("control_law", value=law)])[0]
+                if not result.successful:
+                    raise ValueError(f"law switch to {law!r} rejected: {result.reason}")
+            if progress is not None and t - last_report >= 0.05:
+                last_report = t
+                progress(t)
+        if progress is not None:
+            progress(self.sim_node.simulator.t)
+        # let the last messages reach their subscribers (e.g. a recorder)
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        """Destroy the nodes and shut the graph's context down."""
+        for node in self.nodes:
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.nodes.clear()
+        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self) -> "InProcessGraph":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

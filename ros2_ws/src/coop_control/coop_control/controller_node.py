@@ -1,0 +1,261 @@
+"""``coop_controller``: the controller node, a thin wrapper of the control laws.
+
+Subscribes ``joint_states`` and ``joint_reference`` (and ``arm{1,2}/tip_wrench`` for
+laws that use wrist sensors), publishes ``effort_commands`` (JointState with names
+and effort, stamped with the joint state it answers), ``controller/object_space_error``
+(r of (14), when the law has one) and ``diagnostics``.
+
+- ``control_law`` selects the law among :func:`~coop_control.laws.available_laws`
+  (built-ins and plug-ins) and is switchable while running
+  (``ros2 param set /coop_controller control_law object_space``); gains
+  (``gains.kp``, ``gains.kd``, ``gains.k_object``...) too.  A change takes effect at the
+  next control period, is logged and shows on ``diagnostics``; an invalid value is
+  rejected with the reason and changes nothing.
+- ``mode`` ``lock_step``: answer every joint state as it arrives (the simulator waits
+  for it).  ``real_time``: a 1 kHz timer computes from the newest joint state.
+- The reference sample for a state stamped t is the plan's sample
+  round((t - t0) / dt), held before the start and after the end.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Any, Mapping
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
+
+from coop_model.cooperative import JOINT_NAMES, CooperativeModel
+from coop_model.parameters import CaseStudyParameters, ParameterError, require_choice
+from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, declare_parameters,
+                                    guard_parameter_updates, run_node)
+
+from .laws import ControlLaw, Measurement, Reference, available_laws, make_law
+
+__all__ = ["ControllerNode", "main"]
+
+MODES = ("lock_step", "real_time")
+_MUTABLE_SHARED = ("gains.kp", "gains.kd", "gains.k_object")
+
+CONTROLLER_PARAMETERS = (
+    ParameterSpec("control_law", "the control law: joint_space (10), object_space (14)-(15), "
+                  "or any law installed in the coop_control.laws entry-point group",
+                  "string", read_only=False),
+    ParameterSpec("mode", "lock_step: answer each joint state; real_time: 1 kHz wall timer",
+                  "string", choices=MODES),
+)
+
+
+def _shared_specs() -> tuple[ParameterSpec, ...]:
+    """The shared parameters, with the gains changeable at run time."""
+    return tuple(ParameterSpec(s.name, s.description, s.kind, read_only=s.name not in _MUTABLE_SHARED)
+                 for s in SHARED_PARAMETERS)
+
+
+def _stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class _Plan:
+    """The received reference as arrays."""
+
+    def __init__(self, msg: JointTrajectoryMsg) -> None:
+        if list(msg.joint_names) != list(JOINT_NAMES):
+            raise ValueError(f"joint_reference names {list(msg.joint_names)} are not {list(JOINT_NAMES)}")
+        if not msg.points:
+            raise ValueError("joint_reference has no points")
+        self.t0_ns = _stamp_ns(msg.header.stamp)
+        offsets = np.array([p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec
+                            for p in msg.points], dtype=np.int64)
+        self.q = np.array([p.positions for p in msg.points], dtype=float)
+        self.qd = np.array([p.velocities for p in msg.points], dtype=float)
+        self.qdd = np.array([p.accelerations for p in msg.points], dtype=float)
+        n = len(JOINT_NAMES)
+        if any(a.shape != (len(offsets), n) for a in (self.q, self.qd, self.qdd)):
+            raise ValueError("joint_reference points must each carry 6 positions, velocities "
+                             "and accelerations")
+        if not all(np.isfinite(a).all() for a in (self.q, self.qd, self.qdd)):
+            raise ValueError("joint_reference holds non-finite values")
+        self.dt_ns = int(offsets[1] - offsets[0]) if len(offsets) > 1 else 1
+        if len(offsets) > 1 and np.any(np.diff(offsets) != self.dt_ns):
+            raise ValueError("joint_reference points must be evenly spaced")
+
+    def sample(self, stamp_ns: int) -> Reference:
+        k = int(round((stamp_ns - self.t0_ns) / self.dt_ns))
+        k = min(max(k, 0), len(self.q) - 1)
+        return Reference(self.q[k], self.qd[k], self.qdd[k])
+
+
+class ControllerNode(Node):
+    """The controller node (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("coop_controller", **kwargs)
+        self._values = declare_parameters(self, _shared_specs() + CONTROLLER_PARAMETERS)
+        self._mode = require_choice(self._values, "mode", MODES)
+        self._model: CooperativeModel | None = None
+        self._law = self._build_law(self._values)
+        guard_parameter_updates(self, self._values, self._apply)
+        self._plan: _Plan | None = None
+        self._state: JointState | None = None
+        self._wrenches: list[WrenchStamped | None] = [None, None]
+        self._answered_ns = -1
+        self.commands = 0
+        self.law_switches = 0
+        self.rejected_states = 0
+        self._compute_us: deque[float] = deque(maxlen=1000)
+
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub_effort = self.create_publisher(JointState, "effort_commands", reliable)
+        self._pub_error = self.create_publisher(Vector3Stamped, "controller/object_space_error", reliable)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
+        self.create_subscription(JointState, "joint_states", self._on_state, reliable)
+        self.create_subscription(JointTrajectoryMsg, "joint_reference", self._on_reference, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._reliable = reliable
+        self._wrench_subscriptions: list = []
+        self._subscribe_wrenches(self._law)
+        self._command = JointState(name=list(JOINT_NAMES))
+        self._error = Vector3Stamped()
+        self._error.header.frame_id = "world"
+        if self._mode == "real_time":
+            self.create_timer(CaseStudyParameters.from_parameters(self._values).control_period,
+                              self._real_time_tick)
+        self.get_logger().info(f"{self._mode} controller, law {self._law.name}")
+
+    # ----------------------------------------------------------------- parameters
+    def _build_law(self, values: Mapping[str, Any]) -> ControlLaw:
+        shared = CaseStudyParameters.from_parameters(values)
+        laws = available_laws()
+        name = values["control_law"]
+        if name not in laws:
+            raise ParameterError(f"parameter 'control_law' must be one of {', '.join(sorted(laws))}; "
+                                 f"got {name!r}")
+        model = self._model or CooperativeModel.from_parameters(shared)
+        self._model = model
+        return make_law(name, model, shared.gains)
+
+    def _subscribe_wrenches(self, law: ControlLaw) -> None:
+        """Wrist wrenches are only taken (and paid for) while a law uses them."""
+        if law.uses_tip_wrenches and not self._wrench_subscriptions:
+            self._wrench_subscriptions = [
+                self.create_subscription(WrenchStamped, f"arm{j + 1}/tip_wrench",
+                                         lambda msg, j=j: self._on_wrench(j, msg), self._reliable)
+                for j in (0, 1)]
+
+    def _apply(self, candidate: Mapping[str, Any]) -> None:
+        law = self._build_law(candidate)
+        law.reset()
+        self._subscribe_wrenches(law)
+        if law.name != self._law.name:
+            self.law_switches += 1
+            self.get_logger().info(f"control law switched: {self._law.name} -> {law.name}")
+        self._law = law
+
+    @property
+    def law(self) -> ControlLaw:
+        """The active control law."""
+        return self._law
+
+    # ------------------------------------------------------------------- callbacks
+    def _on_reference(self, msg: JointTrajectoryMsg) -> None:
+        try:
+            self._plan = _Plan(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"joint_reference rejected: {exc}")
+            return
+        if self._mode == "lock_step":
+            self._answer()
+
+    def _on_state(self, msg: JointState) -> None:
+        if (list(msg.name) != list(JOINT_NAMES) or len(msg.position) != 6 or len(msg.velocity) != 6):
+            self.rejected_states += 1
+            self.get_logger().warning("joint_states with unexpected names or sizes ignored",
+                                      throttle_duration_sec=1.0)
+            return
+        self._state = msg
+        if self._mode == "lock_step":
+            self._answer()
+
+    def _on_wrench(self, index: int, msg: WrenchStamped) -> None:
+        self._wrenches[index] = msg
+        if self._mode == "lock_step" and self._law.uses_tip_wrenches:
+            self._answer()
+
+    def _real_time_tick(self) -> None:
+        self._answer(repeat=True)
+
+    # --------------------------------------------------------------------- control
+    def _tip_wrenches(self, stamp_ns: int) -> np.ndarray | None:
+        """Both wrist wrenches if they are stamped like the state, else None."""
+        if any(w is None or _stamp_ns(w.header.stamp) != stamp_ns for w in self._wrenches):
+            return None
+        return np.array([[w.wrench.force.x, w.wrench.force.y, w.wrench.torque.z] for w in self._wrenches])
+
+    def _answer(self, repeat: bool = False) -> None:
+        """Compute and publish the command for the newest state, once per state in
+        lock-step; in real time, every tick."""
+        state, plan, law = self._state, self._plan, self._law
+        if state is None or plan is None:
+            return
+        stamp_ns = _stamp_ns(state.header.stamp)
+        if stamp_ns == self._answered_ns and not repeat:
+            return
+        wrenches = self._tip_wrenches(stamp_ns)
+        if law.uses_tip_wrenches and wrenches is None:
+            if self._mode == "lock_step":
+                return  # wait for the wrenches of this state
+        started = time.perf_counter()
+        q = np.array(state.position)
+        qd = np.array(state.velocity)
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            self.rejected_states += 1
+            return
+        result = law.compute(Measurement(q, qd, wrenches), plan.sample(stamp_ns))
+        command = self._command
+        command.header.stamp = state.header.stamp
+        command.effort = result.torque.tolist()
+        self._pub_effort.publish(command)
+        self._answered_ns = stamp_ns
+        self.commands += 1
+        if result.object_space_error is not None:
+            error = self._error
+            error.header.stamp = state.header.stamp
+            error.vector.x, error.vector.y, error.vector.z = (float(v) for v in result.object_space_error)
+            self._pub_error.publish(error)
+        self._compute_us.append((time.perf_counter() - started) * 1e6)
+        if self.commands % 100 == 0:
+            self._publish_diagnostics(state.header.stamp)
+
+    def _publish_diagnostics(self, stamp) -> None:
+        timing = np.array(self._compute_us)
+        values = {
+            "control_law": self._law.name,
+            "mode": self._mode,
+            "commands": str(self.commands),
+            "law_switches": str(self.law_switches),
+            "rejected_states": str(self.rejected_states),
+            "reference": "received" if self._plan is not None else "waiting",
+            "compute_us_p50": f"{np.percentile(timing, 50):.1f}",
+            "compute_us_max": f"{timing.max():.1f}",
+        }
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="coop_controller",
+                                  message=f"law {self._law.name}", hardware_id="controller",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp
+        self._pub_diag.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run coop_control controller_node``."""
+    return run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

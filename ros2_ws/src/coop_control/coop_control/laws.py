@@ -1,0 +1,371 @@
+"""Control laws of the cooperative two-arm system (paper section 3), without ROS.
+
+A law is built once from a :class:`~coop_model.CooperativeModel` (the **nominal**
+model, radius 0.1: what the controller believes) and validated
+:class:`~coop_model.parameters.Gains`; it is then called every control period
+(1 kHz, zero-order hold) with the measured joints and the joint reference::
+
+    law = make_law("object_space", nominal_model, params.gains)
+    out = law.compute(Measurement(q, qd), Reference(q_d, qd_d, qdd_d))
+    out.torque              # (6,) joint torques to hold over the next period
+    out.object_space_error  # r of (14), or None for laws without one
+
+Both laws share the terms of case-study.md section 3, computed from the nominal
+model and measured joints only: gravity compensation
+``tau_g = g(q) + J^T(q) W^+ g_o`` (each arm carries half the object weight),
+damping ``-K_D qd`` and the feedforward ``K_D qd_d``.
+
+Extending: subclass :class:`ControlLaw`, set ``name`` and ``gain_names`` (the
+fields of ``Gains`` the law uses, validated by the base constructor), implement
+:meth:`ControlLaw.compute`, and override :meth:`ControlLaw.reset` when the law has
+internal state (e.g. an integrator).  Laws are looked up by name through
+:func:`available_laws` / :func:`make_law`: the built-in ``joint_space``,
+``object_space`` and ``object_space_force`` (:mod:`coop_control.force_law`, with an
+internal-force loop on wrist force sensors), then third-party laws registered in
+the entry-point group ``coop_control.laws`` (see :func:`_plugin_laws`), e.g. in a
+plugin's pyproject.toml::
+
+    [project.entry-points."coop_control.laws"]
+    scaled_joint_space = "coop_law_example:ScaledJointSpaceLaw"
+
+The entry-point name is the law's registry name and must equal the class's
+``name``.  Entry points are scanned again at every :func:`available_laws` call, so a
+plugin installed while a process runs is found by the next lookup.
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import warnings
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar, Mapping
+
+import numpy as np
+from coop_model.cooperative import CooperativeModel
+from coop_model.kinetostatics import grasp_matrix_pinv, reported_jacobian
+from coop_model.parameters import Gains, ParameterError
+from coop_model.planar_arm import arm_dynamics, forward_kinematics, tip_jacobian
+from numba import njit
+
+__all__ = [
+    "Measurement",
+    "Reference",
+    "LawOutput",
+    "ControlLaw",
+    "JointSpaceLaw",
+    "ObjectSpaceLaw",
+    "UnknownLawError",
+    "LawPluginWarning",
+    "ENTRY_POINT_GROUP",
+    "plugin_errors",
+    "available_laws",
+    "make_law",
+    "validate_diagonal_gain",
+]
+
+#: Entry-point group through which third-party laws register (:func:`_plugin_laws`).
+ENTRY_POINT_GROUP = "coop_control.laws"
+
+
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    """What the controller measures at one control instant: stacked joint positions
+    q = [q_1; q_2] and velocities qd (6,), and optionally the tip wrenches lambda_j
+    (2, 3) of a wrist force/torque sensor (world axes at the tips; unused by the
+    laws of the paper, which need no force sensor)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    tip_wrenches: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Reference:
+    """Joint reference at one control instant: q_d, qd_d and qdd_d (6,), from the
+    inverse kinematics (case-study.md section 4)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class LawOutput:
+    """Result of one evaluation: the joint torques (6,) and, for laws that have
+    one, the object-space error r of (14) (3,: x, y, yaw)."""
+
+    torque: np.ndarray
+    object_space_error: np.ndarray | None = None
+
+
+def validate_diagonal_gain(name: str, value, size: int) -> np.ndarray:
+    """The diagonal (``size``,) of a gain matrix given as a 1-D diagonal or as a
+    ``size`` x ``size`` diagonal matrix.
+
+    A wrong size, a non-diagonal matrix, or a non-finite or non-positive entry is a
+    :class:`ParameterError` (a ValueError) naming the gain and the value.
+    """
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"gain '{name}' must be numbers, got {value!r}") from None
+    if array.ndim == 2:
+        if array.shape != (size, size):
+            raise ParameterError(f"gain '{name}' must be a {size}x{size} diagonal matrix or "
+                                 f"{size} diagonal values, got shape {array.shape}: "
+                                 f"{array.tolist()}")
+        off_diagonal = array - np.diag(np.diag(array))
+        if np.any(off_diagonal != 0.0):
+            raise ParameterError(f"gain '{name}' must be diagonal, got {array.tolist()}")
+        array = np.diag(array).copy()
+    elif array.ndim != 1 or array.size != size:
+        raise ParameterError(f"gain '{name}' must have {size} diagonal values "
+                             f"(or be a {size}x{size} diagonal matrix), got {array.tolist()}")
+    if not np.all(np.isfinite(array)):
+        raise ParameterError(f"gain '{name}' must be finite, got {array.tolist()}")
+    if np.any(array <= 0.0):
+        raise ParameterError(f"gain '{name}' must be positive, got {array.tolist()}")
+    array.setflags(write=False)
+    return array
+
+
+@njit(cache=True)
+def _jacobian_gravity(bases, lengths, com, mass, gravity, points, angles, q):
+    """J(q) of (8) (blockdiag(J_1^o, J_2^o)) and the stacked g(q) of (9) of two
+    3-link arms, in one compiled call (the same kernels as CooperativeModel)."""
+    jac = np.zeros((6, 6))
+    grav = np.empty(6)
+    zeros = np.zeros(3)
+    for j in range(2):
+        qj = q[3 * j: 3 * j + 3]
+        tip = forward_kinematics(bases[j], lengths[j], qj)
+        jac[3 * j: 3 * j + 3, 3 * j: 3 * j + 3] = reported_jacobian(
+            tip_jacobian(lengths[j], qj), tip, points[j], angles[j])
+        grav[3 * j: 3 * j + 3] = arm_dynamics(lengths[j], com[j], mass[j], zeros, gravity,
+                                              qj, zeros)[2]
+    return jac, grav
+
+
+class ControlLaw(ABC):
+    """A joint-torque control law of the two-arm system.
+
+    ``model`` is the model the controller believes (nominal radius); ``gains`` holds
+    the diagonals of K_p, K_D (10) and K (15).  The constructor validates the gains
+    named in ``gain_names`` (sizes: n_joints for ``kp``/``kd``, 3 for
+    ``k_object``) and stores their diagonals as read-only attributes of the same
+    names; constant matrices are built here once, not per call.
+    """
+
+    #: Registry name of the law (``control_law`` parameter value).
+    name: ClassVar[str] = ""
+    #: Fields of :class:`Gains` this law uses (validated by the constructor).
+    gain_names: ClassVar[tuple[str, ...]] = ("kd",)
+    #: True if :meth:`compute` needs ``Measurement.tip_wrenches`` (wrist sensors): the
+    #: controller node then waits for the wrenches stamped like the joint state.
+    uses_tip_wrenches: ClassVar[bool] = False
+
+    def __init__(self, model: CooperativeModel, gains: Gains) -> None:
+        self.model = model
+        self.gains = gains
+        n = model.n_joints
+        sizes = {"kp": n, "kd": n, "k_object": 3, "kf": 3, "ki": 3,
+                 "force_integral_limit": 3}
+        for gain in self.gain_names:
+            if not hasattr(gains, gain):
+                raise ParameterError(f"gain '{gain}' is missing from {gains!r}")
+            setattr(self, gain, validate_diagonal_gain(gain, getattr(gains, gain),
+                                                       sizes.get(gain, n)))
+        #: W^+ g_o of (3): half the object weight reported to each arm (constant).
+        self._wpinv = grasp_matrix_pinv()
+        self._wpinv_go = self._wpinv @ model.object_gravity()
+        arms = model.arms
+        self._compiled = (model.n_joints == 6 and arms[0].dof == 3)
+        if self._compiled:
+            self._arrays = (np.array([a.base for a in arms]), np.array([a.lengths for a in arms]),
+                            np.array([a.com for a in arms]), np.array([a.mass for a in arms]),
+                            float(model.gravity), np.array(model.grasp_points, dtype=float),
+                            np.array(model.grasp_angles, dtype=float))
+
+    def jacobian_gravity(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """J(q) of (8) and g(q) of (9) of the law's model (one compiled call for the
+        two 3-link arms of the case study; the model's methods otherwise)."""
+        if self._compiled:
+            return _jacobian_gravity(*self._arrays[:5], *self._arrays[5:], q)
+        return self.model.jacobian(q), self.model.arm_gravity(q)
+
+    def common_terms(self, qd: np.ndarray, qd_d: np.ndarray, jac: np.ndarray,
+                     grav: np.ndarray) -> np.ndarray:
+        """-K_D qd + K_D qd_d + g(q) + J^T(q) W^+ g_o (case-study.md section 3),
+        given J(q) of (8) and g(q) of (9) already evaluated."""
+        return self.kd * (qd_d - qd) + grav + jac.T @ self._wpinv_go
+
+    @abstractmethod
+    def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
+        """Torques to hold over the next control period."""
+
+    def reset(self) -> None:
+        """Forget any internal state (called on start and when the law is switched
+        in).  The paper's laws are static: nothing to do."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(radius={self.model.radius})"
+
+
+class JointSpaceLaw(ControlLaw):
+    """Joint-space PD with gravity compensation, the paper's (10)::
+
+        tau = K_p (q_d - q) - K_D qd + K_D qd_d + g(q) + J^T(q) W^+ g_o
+
+    At equilibrium a kinematic mismatch leaves K_p (q_d - q_e) = J^T V h_i (13):
+    steady internal forces.
+    """
+
+    name = "joint_space"
+    gain_names = ("kp", "kd")
+
+    def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
+        q = np.asarray(measurement.q, dtype=float)
+        jac, grav = self.jacobian_gravity(q)
+        torque = (self.kp * (np.asarray(reference.q, dtype=float) - q)
+                  + self.common_terms(np.asarray(measurement.qd, dtype=float),
+                                      np.asarray(reference.qd, dtype=float), jac, grav))
+        return LawOutput(torque, None)
+
+
+class ObjectSpaceLaw(ControlLaw):
+    """Object-space law, the paper's (14)-(15).  The joint error is filtered into
+    object space (14), ``r = W^+T J(q) (q_d - q)``, and::
+
+        tau = J^T(q) W^+ K r - K_D qd + K_D qd_d + g(q) + J^T(q) W^+ g_o     (15)
+
+    The stiffness term J^T W^+ K r lies in the range of J^T W^+: it never squeezes
+    the object.  At equilibrium W^+ K r_e = V h_i (17); the two spaces are
+    orthogonal, so r_e = 0 and h_i = 0.  ``object_space_error`` is r.
+    """
+
+    name = "object_space"
+    gain_names = ("kd", "k_object")
+
+    def __init__(self, model: CooperativeModel, gains: Gains) -> None:
+        super().__init__(model, gains)
+        #: W^+ K (6 x 3) and W^+T (3 x 6), constant.
+        self._wpinv_k = self._wpinv * self.k_object[None, :]
+        self._wpinv_t = self._wpinv.T.copy()
+
+    def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
+        q = np.asarray(measurement.q, dtype=float)
+        jac, grav = self.jacobian_gravity(q)
+        r = self._wpinv_t @ (jac @ (np.asarray(reference.q, dtype=float) - q))     # (14)
+        torque = (jac.T @ (self._wpinv_k @ r)
+                  + self.common_terms(np.asarray(measurement.qd, dtype=float),
+                                      np.asarray(reference.qd, dtype=float), jac, grav))  # (15)
+        return LawOutput(torque, r)
+
+
+class UnknownLawError(ParameterError):
+    """A control law name that is not registered."""
+
+
+_BUILTIN_LAWS: dict[str, type[ControlLaw]] = {
+    JointSpaceLaw.name: JointSpaceLaw,
+    ObjectSpaceLaw.name: ObjectSpaceLaw,
+}
+
+
+class LawPluginWarning(UserWarning):
+    """A control-law plugin that could not be loaded (it is skipped, the others load)."""
+
+
+_plugin_problems: list[str] = []
+
+
+def plugin_errors() -> list[str]:
+    """The problems found by the last scan of the entry points (one message each:
+    entry point, where it points, distribution, reason)."""
+    return list(_plugin_problems)
+
+
+def _builtin_laws() -> dict[str, type[ControlLaw]]:
+    from .force_law import ObjectSpaceForceLaw   # imports this module: lazily
+    laws = dict(_BUILTIN_LAWS)
+    laws[ObjectSpaceForceLaw.name] = ObjectSpaceForceLaw
+    return laws
+
+
+def _plugin_laws() -> Mapping[str, type[ControlLaw]]:
+    """Laws registered by other packages in the entry-point group
+    ``coop_control.laws`` (name -> ControlLaw subclass), scanned afresh each call.
+
+    Each entry point must load to a :class:`ControlLaw` subclass (not abstract)
+    whose ``name`` equals the entry-point name.  A plugin that fails to import, is
+    not such a class, reuses a built-in name or the name of an earlier plugin is
+    skipped: the reason goes to :func:`plugin_errors` and is issued as a
+    :class:`LawPluginWarning`; the other plugins still load.
+    """
+    importlib.invalidate_caches()          # see packages installed since the last scan
+    builtin = _builtin_laws()
+    found: dict[str, type[ControlLaw]] = {}
+    problems: list[str] = []
+    try:
+        entry_points = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+    except Exception as exc:  # noqa: BLE001 - broken metadata must not stop the built-ins
+        entry_points = ()
+        problems.append(f"cannot scan entry-point group {ENTRY_POINT_GROUP!r}: {exc!r}")
+    for ep in entry_points:
+        dist = getattr(getattr(ep, "dist", None), "name", None) or "unknown distribution"
+        where = f"control-law plugin {ep.name!r} ({ep.value}, from {dist})"
+        if ep.name in builtin:
+            problems.append(f"{where}: the name clashes with the built-in law {ep.name!r}; "
+                            f"skipped")
+            continue
+        if ep.name in found:
+            problems.append(f"{where}: the name is already registered by "
+                            f"{found[ep.name].__module__}.{found[ep.name].__qualname__}; skipped")
+            continue
+        try:
+            obj = ep.load()
+        except Exception as exc:  # noqa: BLE001 - any import failure is the plugin's
+            problems.append(f"{where}: cannot be loaded: {type(exc).__name__}: {exc}")
+            continue
+        if not (isinstance(obj, type) and issubclass(obj, ControlLaw)):
+            problems.append(f"{where}: {obj!r} is not a subclass of "
+                            f"coop_control.laws.ControlLaw; skipped")
+            continue
+        if getattr(obj, "__abstractmethods__", None):
+            problems.append(f"{where}: {obj.__qualname__} is abstract (does not implement "
+                            f"{', '.join(sorted(obj.__abstractmethods__))}); skipped")
+            continue
+        if obj.name != ep.name:
+            problems.append(f"{where}: the class's name is {obj.name!r}, not the entry-point "
+                            f"name; skipped")
+            continue
+        found[ep.name] = obj
+    _plugin_problems[:] = problems
+    for problem in problems:
+        warnings.warn(problem, LawPluginWarning, stacklevel=3)
+    return found
+
+
+def available_laws() -> dict[str, type[ControlLaw]]:
+    """Every known law, name -> class: the built-in ``joint_space``,
+    ``object_space`` and ``object_space_force``, then the plugins (:func:`_plugin_laws`,
+    re-scanned at every call)."""
+    laws = _builtin_laws()
+    for name, cls in _plugin_laws().items():
+        laws.setdefault(name, cls)
+    return laws
+
+
+def make_law(name: str, model: CooperativeModel, gains: Gains, **options) -> ControlLaw:
+    """Build the law registered as ``name``; an unknown name is an
+    :class:`UnknownLawError` (a ParameterError) listing the known ones.  ``options``
+    are passed on to the law's constructor (e.g. ``control_period=`` for
+    ``object_space_force``)."""
+    laws = available_laws()
+    try:
+        cls = laws[name]
+    except (KeyError, TypeError):
+        raise UnknownLawError(f"unknown control law {name!r}; known laws: "
+                              f"{', '.join(sorted(laws))}") from None
+    return cls(model, gains, **options)

@@ -1,0 +1,166 @@
+"""``coop_ik``: the inverse-kinematics node, a thin wrapper of :class:`ClikPlanner`.
+
+On start it plans the parameter file's task (from the nominal initial configuration
+to ``goal_pose`` over ``duration`` s, starting ``start_delay`` s after its clock's
+now: t = 0 in lock-step before the simulator runs) and publishes it on
+``joint_reference``.  A pose on ``object/goal`` re-plans from the end of the current
+reference, starting at the later of the goal's stamp and the current plan's end.
+The published reference is then the rest of the current plan (from now on), the
+goal held until the new motion starts, and the new motion: no jump for a controller
+in the middle of a motion.  An unreachable or singular goal is rejected with the
+reason (naming the arm) and the previous reference stays.
+
+``joint_reference`` is one trajectory_msgs/JointTrajectory holding the whole plan,
+a point per control period (positions, velocities, accelerations), header stamp =
+the plan's start time, ``time_from_start`` relative to it; QoS reliable + transient
+local, depth 1, so a controller started later still gets it.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
+from trajectory_msgs.msg import JointTrajectoryPoint
+
+from coop_model.cooperative import JOINT_NAMES, CooperativeModel
+from coop_model.parameters import CaseStudyParameters, require_scalar, require_vector
+from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, declare_parameters,
+                                    guard_parameter_updates, run_node)
+
+from .clik import ClikPlanner, IkError, JointTrajectory
+
+__all__ = ["IkNode", "REFERENCE_QOS", "trajectory_to_msg", "splice", "main"]
+
+#: QoS of ``joint_reference`` (architecture.md): a late subscriber gets the plan.
+REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+IK_PARAMETERS = (
+    ParameterSpec("k_clik", "CLIK gain K_clik of section 4 [1/s]", read_only=False,
+                  minimum=1e-3, maximum=1e5),
+    ParameterSpec("goal_pose", "object goal (x, y, phi) of the task planned at start "
+                  "[m, m, rad]", "double_array"),
+    ParameterSpec("duration", "duration of a planned motion (fifth-order timing) [s]",
+                  read_only=False, minimum=1e-3, maximum=3600.0),
+    ParameterSpec("hold", "seconds the CLIK keeps tracking the goal after each motion "
+                  "(the reference's tail)", read_only=False, minimum=0.0, maximum=3600.0),
+    ParameterSpec("start_delay", "delay from start-up to the motion's start [s]",
+                  minimum=0.0, maximum=3600.0),
+)
+
+
+def trajectory_to_msg(plan: JointTrajectory) -> JointTrajectoryMsg:
+    """The plan as one JointTrajectory message (stamp = first sample's time)."""
+    msg = JointTrajectoryMsg()
+    t0_ns = int(round(plan.t[0] * 1e9))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t0_ns, 1_000_000_000)
+    msg.header.frame_id = "world"
+    msg.joint_names = list(JOINT_NAMES)
+    points = []
+    for tk, q, qd, qdd in zip(plan.t, plan.q.tolist(), plan.qd.tolist(), plan.qdd.tolist()):
+        sec, nsec = divmod(int(round(tk * 1e9)) - t0_ns, 1_000_000_000)
+        points.append(JointTrajectoryPoint(positions=q, velocities=qd, accelerations=qdd,
+                                           time_from_start=Duration(sec=sec, nanosec=nsec)))
+    msg.points = points
+    return msg
+
+
+def splice(current: JointTrajectory, new: JointTrajectory, now: float) -> JointTrajectory:
+    """The samples of ``current`` from ``now`` on, its last sample held until ``new``
+    starts, then ``new`` (whose first sample equals ``current``'s last)."""
+    dt = float(new.t[1] - new.t[0]) if len(new) > 1 else float(current.t[1] - current.t[0])
+    keep = current.t >= now - 0.5 * dt
+    keep[-1] = True
+    gap = max(0, int(round((new.t[0] - current.t[-1]) / dt)) - 1)
+    hold = np.arange(1, gap + 1)
+    last = slice(-1, None)
+
+    def joined(old: np.ndarray, fresh: np.ndarray, still: bool) -> np.ndarray:
+        held = np.zeros((gap, old.shape[1])) if still else np.repeat(old[last], gap, axis=0)
+        return np.concatenate([old[keep], held, fresh[1:]])
+
+    return JointTrajectory(
+        t=np.concatenate([current.t[keep], current.t[-1] + dt * hold, new.t[1:]]),
+        q=joined(current.q, new.q, False), qd=joined(current.qd, new.qd, True),
+        qdd=joined(current.qdd, new.qdd, True),
+        object_pose=joined(current.object_pose, new.object_pose, False))
+
+
+def _yaw_of(msg: PoseStamped) -> float:
+    o = msg.pose.orientation
+    norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
+    if not math.isfinite(norm) or abs(norm - 1.0) > 1e-3 or abs(o.x) > 1e-6 or abs(o.y) > 1e-6:
+        raise ValueError(f"goal orientation must be a unit quaternion about z, got "
+                         f"({o.x}, {o.y}, {o.z}, {o.w})")
+    return 2.0 * math.atan2(o.z, o.w)
+
+
+class IkNode(Node):
+    """The inverse-kinematics node (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("coop_ik", **kwargs)
+        self._values = declare_parameters(self, SHARED_PARAMETERS + IK_PARAMETERS)
+        self._shared = CaseStudyParameters.from_parameters(self._values)
+        self._model = CooperativeModel.from_parameters(self._shared)
+        self._planner = self._make_planner(self._values)
+        guard_parameter_updates(self, self._values, self._apply)
+        self._publisher = self.create_publisher(JointTrajectoryMsg, "joint_reference", REFERENCE_QOS)
+        self.create_subscription(PoseStamped, "object/goal", self._on_goal, 10)
+        self.rejected_goals = 0
+        start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
+        self.plan: JointTrajectory | None = None
+        try:
+            self._publish(self._planner.plan(self._shared.initial_joint_positions,
+                                             require_vector(self._values, "goal_pose", 3),
+                                             self._values["duration"], t0=start,
+                                             hold=self._values["hold"],
+                                             start_pose=self._shared.initial_object_pose))
+        except IkError as exc:
+            raise ValueError(f"parameter 'goal_pose': {exc}") from None
+
+    def _make_planner(self, values: Mapping[str, Any]) -> ClikPlanner:
+        require_scalar(values, "duration")
+        return ClikPlanner(self._model, self._shared.control_period,
+                           require_scalar(values, "k_clik"))
+
+    def _apply(self, candidate: Mapping[str, Any]) -> None:
+        self._planner = self._make_planner(candidate)
+
+    def _publish(self, plan: JointTrajectory) -> None:
+        self.plan = plan
+        self._publisher.publish(trajectory_to_msg(plan))
+        self.get_logger().info(f"reference published: {len(plan)} samples from t = {plan.t[0]:.3f} s "
+                               f"to object pose {np.round(plan.object_pose[-1], 4).tolist()}")
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        try:
+            goal = np.array([msg.pose.position.x, msg.pose.position.y, _yaw_of(msg)])
+            if not np.all(np.isfinite(goal)):
+                raise ValueError(f"goal must be finite, got {goal.tolist()}")
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            start = max(stamp, float(self.plan.t[-1]), self.get_clock().now().nanoseconds * 1e-9)
+            start = float(self.plan.t[-1]) + self._shared.control_period * math.ceil(
+                (start - float(self.plan.t[-1])) / self._shared.control_period - 1e-9)
+            plan = self._planner.plan(self.plan.q[-1], goal, self._values["duration"], t0=start,
+                                      hold=self._values["hold"], start_pose=self.plan.object_pose[-1])
+        except (IkError, ValueError) as exc:
+            self.rejected_goals += 1
+            self.get_logger().error(f"goal rejected, previous reference kept: {exc}")
+            return
+        self._publish(splice(self.plan, plan, self.get_clock().now().nanoseconds * 1e-9))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run coop_ik ik_node``."""
+    return run_node(IkNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,189 @@
+"""ROS-side helpers shared by the project's nodes (the one module of coop_model that
+imports rclpy; the rest of the package stays ROS-free).
+
+- :class:`ParameterSpec` and :func:`declare_parameters`: every parameter declared with a
+  descriptor (description, type, range, read-only), its default taken from the
+  project's parameter file so that ``ros2 run`` works without arguments, overrides
+  from ``--params-file`` / ``-p`` applied by rclpy as usual.
+- :func:`guard_parameter_updates`: run-time changes validated by the node's own
+  builder before anything changes; a rejected change leaves everything as it was.
+- :func:`spin_until`: spin an executor in the calling thread until told to stop.
+- :func:`run_node`: the ``main()`` of every executable: a bad parameter at start
+  exits non-zero with a message naming it; SIGINT/SIGTERM exit cleanly.
+
+Why ``spin_once`` in a loop rather than ``executor.spin()``: with the Jazzy wheels'
+``rclpy.experimental.EventsExecutor``, ``spin()`` keeps the interpreter lock while it
+waits, so timers stop firing and Python signal handlers never run (measured here:
+a 0.5 s timer fired once, SIGINT and SIGTERM were ignored).  ``spin_once`` with a
+timeout returns to Python between events: timers keep a 1 kHz period (p99 1.03 ms)
+and Ctrl-C works, for about 15 % more per message than ``spin()``.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from .parameters import ParameterError, default_parameter_file, load_parameter_file
+
+__all__ = ["ParameterSpec", "SHARED_PARAMETERS", "declare_parameters", "guard_parameter_updates",
+           "run_node", "make_executor", "spin_until"]
+
+_TYPES = {
+    "double": ParameterType.PARAMETER_DOUBLE,
+    "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
+    "string": ParameterType.PARAMETER_STRING,
+    "bool": ParameterType.PARAMETER_BOOL,
+    "integer": ParameterType.PARAMETER_INTEGER,
+}
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One declared parameter: name, meaning, type and (for doubles) range."""
+
+    name: str
+    description: str
+    kind: str = "double"
+    read_only: bool = True
+    minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple[str, ...] = ()
+
+    def descriptor(self) -> ParameterDescriptor:
+        constraints = f"one of: {', '.join(self.choices)}" if self.choices else ""
+        descriptor = ParameterDescriptor(name=self.name, type=_TYPES[self.kind],
+                                         description=self.description, read_only=self.read_only,
+                                         additional_constraints=constraints)
+        if self.kind == "double" and (self.minimum is not None or self.maximum is not None):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(self.minimum if self.minimum is not None else -sys.float_info.max),
+                to_value=float(self.maximum if self.maximum is not None else sys.float_info.max),
+                step=0.0)]
+        return descriptor
+
+
+#: The ``/**`` section every node reads (case-study.md sections 1, 3, 5).
+SHARED_PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec("gravity", "gravitational acceleration g0 along -y [m/s^2]", minimum=0.0),
+    ParameterSpec("control_period", "control and simulation period [s]", minimum=1e-6, maximum=1.0),
+    ParameterSpec("arm.link_lengths", "link lengths L_k of each arm [m]", "double_array"),
+    ParameterSpec("arm.link_com", "joint to centre of mass distances l_ck [m]", "double_array"),
+    ParameterSpec("arm.link_mass", "link masses m_k [kg]", "double_array"),
+    ParameterSpec("arm.link_inertia", "link inertias I_k about the centre of mass [kg m^2]",
+                  "double_array"),
+    ParameterSpec("arm1_base", "world position of arm 1's first joint (x, y) [m]", "double_array"),
+    ParameterSpec("arm2_base", "world position of arm 2's first joint (x, y) [m]", "double_array"),
+    ParameterSpec("object.mass", "object mass m_o [kg]", minimum=0.0),
+    ParameterSpec("object.inertia", "object moment of inertia I_o [kg m^2]", minimum=0.0),
+    ParameterSpec("object.radius", "nominal object radius, as the IK and controller believe [m]",
+                  minimum=0.0),
+    ParameterSpec("initial.joint_positions", "nominal initial configuration q(0) [rad]",
+                  "double_array"),
+    ParameterSpec("initial.object_pose", "initial object pose (x, y, phi) [m, m, rad]",
+                  "double_array"),
+    ParameterSpec("gains.kp", "joint-space law (10) stiffness diag K_p [N m/rad]", "double_array"),
+    ParameterSpec("gains.kd", "damping diag K_D of both laws [N m s/rad]", "double_array"),
+    ParameterSpec("gains.k_object", "object-space law (15) stiffness diag K [N/m, N/m, N m/rad]",
+                  "double_array"),
+)
+
+
+def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, Any]:
+    """Declare ``specs`` on ``node`` with defaults from the project's parameter file.
+
+    Returns the values in force (file defaults, then the node's overrides).  A value of
+    the wrong type, or outside its range, is a ParameterError naming the parameter.
+    """
+    defaults = load_parameter_file(default_parameter_file(), node.get_name())
+    values: dict[str, Any] = {}
+    for spec in specs:
+        if spec.name not in defaults:
+            raise ParameterError(f"parameter '{spec.name}' is missing from {default_parameter_file()}")
+        try:
+            value = node.declare_parameter(spec.name, defaults[spec.name], spec.descriptor()).value
+        except ParameterException as exc:
+            raise ParameterError(f"parameter '{spec.name}': {exc}") from None
+        values[spec.name] = list(value) if spec.kind.endswith("_array") else value
+    return values
+
+
+def guard_parameter_updates(node: Node, values: dict[str, Any],
+                            apply: Callable[[Mapping[str, Any]], None]) -> None:
+    """Validate run-time parameter changes before they take effect.
+
+    ``apply(candidate)`` gets every current value with the requested changes on top;
+    it must raise ParameterError/ValueError without side effects when the candidate is
+    bad, else adopt it.  A rejected change is logged and reported back to the caller
+    (``ros2 param set`` prints the reason); nothing changes.
+    """
+
+    def on_set(parameters: Sequence[rclpy.parameter.Parameter]) -> SetParametersResult:
+        known = [p for p in parameters if p.name in values]
+        if not known:
+            return SetParametersResult(successful=True)
+        candidate = dict(values)
+        for parameter in known:
+            value = parameter.value
+            candidate[parameter.name] = list(value) if isinstance(value, (list, tuple)) or \
+                hasattr(value, "tolist") else value
+        try:
+            apply(candidate)
+        except (ParameterError, ValueError) as exc:
+            node.get_logger().warning(f"rejected parameter change: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        values.update(candidate)
+        for parameter in known:
+            node.get_logger().info(f"parameter '{parameter.name}' set to {candidate[parameter.name]!r}")
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+def make_executor(context=None):
+    """The events executor (about 6x cheaper per message here than the default one)."""
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def spin_until(executor, stop: Callable[[], bool], context=None, timeout: float = 0.02) -> None:
+    """Run callbacks in this thread until ``stop()`` is true or the context shuts down."""
+    while not stop() and rclpy.ok(context=context):
+        executor.spin_once(timeout_sec=timeout)
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Create the node, spin it until SIGINT/SIGTERM, shut down cleanly.
+
+    Returns 0 on a clean exit, 1 when the node cannot start (e.g. a bad parameter:
+    the message names it).
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stopping = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stopping.set())
+    try:
+        try:
+            node = factory()
+        except (ParameterError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        executor = make_executor()
+        executor.add_node(node)
+        try:
+            spin_until(executor, stopping.is_set)
+        finally:
+            executor.remove_node(node)
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,405 @@
+"""``coop_sim``: the simulator node, a thin wrapper of :class:`ClosedChainSimulator`.
+
+Publishes ``joint_states`` (effort = the torque applied), ``object/pose``,
+``object/twist``, ``arm{1,2}/tip_wrench`` (the constraint wrench lambda_j in world axes
+at the tip), ``object/internal_wrench`` (h_i at the object centre), ``clock``,
+``diagnostics`` and ``scene/markers``; subscribes ``effort_commands``.  The wrenches
+published with state k are those at state k under the torque held before it.
+
+Modes (parameter ``mode``, architecture.md "Time and rate"):
+
+- ``lock_step`` (default): the simulator owns time.  It publishes state k and
+  ``clock`` = t_k, waits for the command stamped t_k, holds it for one period, steps.
+  If no valid command comes within ``command_timeout`` wall seconds it steps with the
+  fallback (hold the last command for ``hold_timeout`` s of simulated time, then
+  brake) and counts a missed command: it never deadlocks.
+- ``real_time``: a 1 kHz wall-clock timer steps with the newest valid command;
+  stamps are the node's clock.  Steps that found no command newer than the previous
+  one are counted as not fresh and reported.
+
+Service ``~/emergency_stop`` (std_srvs/Trigger) brakes the arms until
+``~/release`` (std_srvs/Trigger).  ``~/start`` starts a node launched with
+``autostart:=false`` (the case-study runner does this once the recorder is listening).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from coop_model.cooperative import JOINT_NAMES, CooperativeModel
+from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
+                                   require_scalar, require_vector)
+from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, declare_parameters,
+                                    guard_parameter_updates, run_node)
+
+from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, Fallback
+from .scene import scene_markers
+from .simulator import ClosedChainSimulator
+
+__all__ = ["SimNode", "SimConfig", "main"]
+
+MODES = ("lock_step", "real_time")
+
+SIM_PARAMETERS = (
+    ParameterSpec("true_radius", "radius of the simulated (true) object [m]", minimum=0.0),
+    ParameterSpec("mode", "lock_step: the simulator owns time; real_time: 1 kHz wall clock",
+                  "string", choices=MODES),
+    ParameterSpec("duration", "simulated seconds to run, then stop stepping (0: forever)",
+                  minimum=0.0),
+    ParameterSpec("autostart", "start stepping at once (false: wait for ~/start)", "bool"),
+    ParameterSpec("command_timeout", "lock-step: wall seconds to wait for a command before "
+                  "the fallback", read_only=False, minimum=1e-4, maximum=60.0),
+    ParameterSpec("hold_timeout", "simulated seconds the last command is held when commands "
+                  "stop, before braking", read_only=False, minimum=0.0, maximum=10.0),
+    ParameterSpec("brake_damping", "braking fallback damping B per joint [N m s/rad]",
+                  "double_array", read_only=False),
+    ParameterSpec("effort_limit", "largest torque magnitude applied per joint [N m]",
+                  "double_array", read_only=False),
+    ParameterSpec("marker_period", "simulated seconds between scene/markers messages",
+                  minimum=1e-3),
+    ParameterSpec("diagnostics_period", "simulated seconds between diagnostics messages",
+                  minimum=1e-3),
+)
+
+
+@dataclass(frozen=True, eq=False)
+class SimConfig:
+    """The simulator node's validated parameters."""
+
+    shared: CaseStudyParameters
+    true_radius: float
+    mode: str
+    duration: float
+    autostart: bool
+    command_timeout: float
+    hold_timeout: float
+    brake_damping: np.ndarray
+    effort_limit: np.ndarray
+    marker_period: float
+    diagnostics_period: float
+
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> "SimConfig":
+        shared = CaseStudyParameters.from_parameters(values)
+        n = 2 * shared.arm.link_lengths.size
+        return cls(shared=shared,
+                   true_radius=require_scalar(values, "true_radius"),
+                   mode=require_choice(values, "mode", MODES),
+                   duration=require_scalar(values, "duration", nonnegative=True),
+                   autostart=bool(values["autostart"]),
+                   command_timeout=require_scalar(values, "command_timeout"),
+                   hold_timeout=require_scalar(values, "hold_timeout", nonnegative=True),
+                   brake_damping=require_vector(values, "brake_damping", n, positive=True),
+                   effort_limit=require_vector(values, "effort_limit", n, positive=True),
+                   marker_period=require_scalar(values, "marker_period"),
+                   diagnostics_period=require_scalar(values, "diagnostics_period"))
+
+
+def _stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class SimNode(Node):
+    """The simulator node (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("coop_sim", **kwargs)
+        self._values = declare_parameters(self, SHARED_PARAMETERS + SIM_PARAMETERS)
+        self._config = SimConfig.from_parameters(self._values)
+        guard_parameter_updates(self, self._values, self._apply)
+        config = self._config
+        model = CooperativeModel.from_parameters(config.shared, radius=config.true_radius)
+        try:
+            self._sim = ClosedChainSimulator.assembled(model, config.shared.initial_object_pose)
+        except ValueError as exc:
+            raise ParameterError(f"parameter 'initial.object_pose' with 'true_radius' "
+                                 f"{config.true_radius}: {exc}") from None
+        self._period_ns = int(round(config.shared.control_period * 1e9))
+        self._step = 0
+        self._gate = CommandGate(JOINT_NAMES)
+        self._fallback = Fallback(config.hold_timeout, config.brake_damping)
+        self._estop = False
+        self._saturated = np.zeros(model.n_joints, dtype=bool)
+        self._saturation_steps = 0
+        self._fresh_steps = 0
+        self._last_applied_ns = -1
+        self._pending: np.ndarray | None = None     # real time: newest valid command
+        self._pending_ns = -1
+        self._published_ns = -1
+        self._running = False
+        self._finished = False
+        self._waiting_since = 0.0
+        self._wall_start = 0.0
+
+        self._make_messages()
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub_joints = self.create_publisher(JointState, "joint_states", reliable)
+        self._pub_pose = self.create_publisher(PoseStamped, "object/pose", reliable)
+        self._pub_twist = self.create_publisher(TwistStamped, "object/twist", reliable)
+        self._pub_tips = [self.create_publisher(WrenchStamped, f"arm{j}/tip_wrench", reliable)
+                          for j in (1, 2)]
+        self._pub_internal = self.create_publisher(WrenchStamped, "object/internal_wrench", reliable)
+        self._pub_clock = self.create_publisher(Clock, "clock", reliable)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
+        self._pub_markers = self.create_publisher(MarkerArray, "scene/markers", reliable)
+        self.create_subscription(JointState, "effort_commands", self._on_command, reliable)
+        self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
+        self.create_service(Trigger, "~/release", self._on_release)
+        self.create_service(Trigger, "~/start", self._on_start)
+        if config.mode == "lock_step":
+            self._timer = self.create_timer(0.002, self._lock_step_watchdog)
+        else:
+            self._timer = self.create_timer(config.shared.control_period, self._real_time_tick)
+        self.get_logger().info(
+            f"{config.mode} simulation, true radius {config.true_radius} m, "
+            f"{'running' if config.autostart else 'waiting for ~/start'}")
+        if config.autostart:
+            self.start()
+
+    # ----------------------------------------------------------------- parameters
+    def _apply(self, candidate: Mapping[str, Any]) -> None:
+        config = SimConfig.from_parameters(candidate)
+        self._config = config
+        self._fallback.hold_timeout = config.hold_timeout
+        self._fallback.brake_damping = config.brake_damping
+
+    # -------------------------------------------------------------------- control
+    @property
+    def simulator(self) -> ClosedChainSimulator:
+        """The simulator core (read it, do not step it from outside)."""
+        return self._sim
+
+    @property
+    def finished(self) -> bool:
+        """True once ``duration`` of simulated time has been run."""
+        return self._finished
+
+    @property
+    def missed_commands(self) -> int:
+        return self._fallback.missed
+
+    @property
+    def rejected_commands(self) -> dict[str, int]:
+        return {reason: self._gate.rejected[reason] for reason in REJECTION_REASONS}
+
+    def start(self) -> None:
+        """Publish the initial state and start stepping."""
+        if self._running:
+            return
+        self._running = True
+        self._wall_start = time.monotonic()
+        self._publish_state()
+
+    def _now_ns(self) -> int:
+        return self._step * self._period_ns
+
+    def _state_stamp_ns(self) -> int:
+        """Stamp of the current state: simulated time in lock-step, else the node clock."""
+        if self._config.mode == "lock_step":
+            return self._now_ns()
+        return self.get_clock().now().nanoseconds
+
+    def _on_command(self, msg: JointState) -> None:
+        if not self._running or self._finished:
+            return
+        stamp_ns = _stamp_ns(msg.header.stamp)
+        if stamp_ns == self._last_applied_ns:
+            return  # the same answer again (real time: the controller ran twice on one state)
+        if self._config.mode == "lock_step":
+            oldest = newest = self._published_ns
+        else:
+            oldest, newest = self._last_applied_ns + 1, self._published_ns
+        try:
+            torque = self._gate.check(msg.name, msg.effort, stamp_ns, oldest, newest)
+        except CommandRejected as exc:
+            if exc.reason != "stale" or self._config.mode != "lock_step":
+                self.get_logger().warning(f"rejected effort command: {exc}",
+                                          throttle_duration_sec=1.0)
+            return
+        self._fallback.accept(torque, self._sim.t)
+        if self._config.mode == "lock_step":
+            self._last_applied_ns = stamp_ns
+            self._advance(torque, fresh=True)
+        else:
+            self._pending, self._pending_ns = torque, stamp_ns
+
+    def _lock_step_watchdog(self) -> None:
+        if not self._running or self._finished:
+            return
+        if time.monotonic() - self._waiting_since > self._config.command_timeout:
+            self._advance(self._fallback_torque(), fresh=False)
+
+    def _real_time_tick(self) -> None:
+        if not self._running or self._finished:
+            return
+        if self._pending is not None and self._pending_ns > self._last_applied_ns:
+            self._last_applied_ns = self._pending_ns
+            self._advance(self._pending, fresh=True)
+        else:
+            self._advance(self._fallback_torque(), fresh=False)
+
+    def _fallback_torque(self) -> np.ndarray:
+        state = self._sim.state
+        return self._fallback.torque(self._sim.t, state.qd, self._sim.model.gravity_compensation(state.q),
+                                     force_brake=self._estop)
+
+    def _advance(self, torque: np.ndarray, fresh: bool) -> None:
+        """Apply ``torque`` (limited) for one period, step, publish the new state."""
+        if self._estop and fresh:
+            state = self._sim.state
+            torque = self._fallback.torque(self._sim.t, state.qd,
+                                           self._sim.model.gravity_compensation(state.q),
+                                           force_brake=True)
+            self._fallback.missed -= 1  # braking on demand is not a missed command
+        limit = self._config.effort_limit
+        self._saturated = np.abs(torque) > limit
+        if self._saturated.any():
+            self._saturation_steps += 1
+        applied = np.clip(torque, -limit, limit)
+        try:
+            self._sim.step(applied, self._config.shared.control_period)
+        except ValueError as exc:
+            self.get_logger().error(f"step refused, braking: {exc}")
+            self._estop = True
+            return
+        self._fresh_steps += int(fresh)
+        self._step += 1
+        if self._config.duration > 0.0 and self._sim.t >= self._config.duration - 1e-12:
+            self._finished = True
+        self._publish_state()
+
+    def _on_emergency_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._estop = True
+        self.get_logger().warning("emergency stop: braking the arms")
+        response.success, response.message = True, "braking"
+        return response
+
+    def _on_release(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._estop = False
+        self.get_logger().info("emergency stop released")
+        response.success, response.message = True, "released"
+        return response
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        already = self._running
+        self.start()
+        response.success, response.message = True, "already running" if already else "started"
+        return response
+
+    # ------------------------------------------------------------------ publishing
+    def _make_messages(self) -> None:
+        """Messages built once and refilled every step (building rclpy messages costs
+        more than publishing them)."""
+        self._msg_clock = Clock()
+        self._msg_joints = JointState(name=list(JOINT_NAMES))
+        self._msg_pose = PoseStamped()
+        self._msg_twist = TwistStamped()
+        self._msg_tips = [WrenchStamped(), WrenchStamped()]
+        self._msg_internal = WrenchStamped()
+        for msg in (self._msg_pose, self._msg_twist, self._msg_internal, *self._msg_tips):
+            msg.header.frame_id = "world"
+
+    def _publish_state(self) -> None:
+        """Publish state k: the wrenches, pose and twist first, ``joint_states`` (the
+        controller's trigger) after them, then ``clock``."""
+        stamp_ns = self._state_stamp_ns()
+        self._published_ns = stamp_ns
+        self._waiting_since = time.monotonic()
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        state = self._sim.state
+        out = self._sim.outputs
+        for msg, wrench in ((self._msg_tips[0], out.tip_wrenches[0]), (self._msg_tips[1], out.tip_wrenches[1]),
+                            (self._msg_internal, out.internal_wrench)):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            force, torque = msg.wrench.force, msg.wrench.torque
+            force.x, force.y, torque.z = float(wrench[0]), float(wrench[1]), float(wrench[2])
+        for publisher, msg in zip(self._pub_tips, self._msg_tips):
+            publisher.publish(msg)
+        self._pub_internal.publish(self._msg_internal)
+        pose = self._msg_pose
+        pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
+        x, y, phi = state.object_pose.tolist()
+        pose.pose.position.x, pose.pose.position.y = x, y
+        pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * phi), math.cos(0.5 * phi)
+        self._pub_pose.publish(pose)
+        twist = self._msg_twist
+        twist.header.stamp.sec, twist.header.stamp.nanosec = sec, nanosec
+        vx, vy, omega = state.object_twist.tolist()
+        twist.twist.linear.x, twist.twist.linear.y, twist.twist.angular.z = vx, vy, omega
+        self._pub_twist.publish(twist)
+        joints = self._msg_joints
+        joints.header.stamp.sec, joints.header.stamp.nanosec = sec, nanosec
+        joints.position = state.q.tolist()
+        joints.velocity = state.qd.tolist()
+        joints.effort = out.torque.tolist()
+        self._pub_joints.publish(joints)
+        clock_sec, clock_nanosec = divmod(self._now_ns(), 1_000_000_000)
+        self._msg_clock.clock.sec, self._msg_clock.clock.nanosec = clock_sec, clock_nanosec
+        self._pub_clock.publish(self._msg_clock)
+        period = self._config.shared.control_period
+        stamp = Time(sec=sec, nanosec=nanosec)
+        if self._step % max(1, int(round(self._config.marker_period / period))) == 0:
+            self._pub_markers.publish(scene_markers(self._sim.model, state, out, stamp))
+        if self._finished or self._step % max(1, int(round(self._config.diagnostics_period / period))) == 0:
+            self._publish_diagnostics(stamp)
+
+    def _publish_diagnostics(self, stamp: Time) -> None:
+        wall = max(time.monotonic() - self._wall_start, 1e-9)
+        steps = max(self._step, 1)
+        values = {
+            "mode": self._config.mode,
+            "simulated_time": f"{self._sim.t:.6f}",
+            "steps": str(self._step),
+            "missed_commands": str(self._fallback.missed),
+            "fresh_command_fraction": f"{self._fresh_steps / steps:.6f}",
+            "fallback": "brake" if self._fallback.braking else "none",
+            "emergency_stop": str(self._estop).lower(),
+            "saturated_joints": ",".join(n for n, s in zip(JOINT_NAMES, self._saturated) if s) or "none",
+            "saturation_steps": str(self._saturation_steps),
+            "realtime_factor": f"{self._sim.t / wall:.3f}",
+            "finished": str(self._finished).lower(),
+        }
+        values.update({f"rejected_{reason}": str(count) for reason, count in self.rejected_commands.items()})
+        violation = self._sim.constraint_violation()
+        values["constraint_violation_m"] = f"{violation[0]:.3e}"
+        level = DiagnosticStatus.OK
+        message = "running"
+        if self._estop:
+            level, message = DiagnosticStatus.ERROR, "emergency stop: braking"
+        elif self._fallback.braking:
+            level, message = DiagnosticStatus.ERROR, "no commands: braking fallback"
+        elif self._fallback.missed or any(self._gate.rejected.values()) or self._saturated.any():
+            level, message = DiagnosticStatus.WARN, "missed, rejected or saturated commands"
+        if self._finished:
+            message = "finished; " + message
+        status = DiagnosticStatus(level=level, name="coop_sim", message=message, hardware_id="simulation",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp
+        self._pub_diag.publish(array)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run coop_sim sim_node``."""
+    return run_node(SimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
