@@ -21,7 +21,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'case_study = coop_bringup.case_study:main'
+            'case_study = coop_bringup.case_study:main',
+            'coop_sweep = coop_bringup.sweep:main',
         ],
     },
 )

@@ -40,7 +40,8 @@ from .laws import ControlLaw, Measurement, Reference, available_laws, make_law
 __all__ = ["ControllerNode", "main"]
 
 MODES = ("lock_step", "real_time")
-_MUTABLE_SHARED = ("gains.kp", "gains.kd", "gains.k_object")
+_MUTABLE_SHARED = ("gains.kp", "gains.kd", "gains.k_object", "gains.kf", "gains.ki",
+                   "gains.force_integral_limit", "gains.squeeze")
 
 CONTROLLER_PARAMETERS = (
     ParameterSpec("control_law", "the control law: joint_space (10), object_space (14)-(15), "
@@ -138,7 +139,7 @@ class ControllerNode(Node):
                                  f"got {name!r}")
         model = self._model or CooperativeModel.from_parameters(shared)
         self._model = model
-        return make_law(name, model, shared.gains)
+        return make_law(name, model, shared.gains, control_period=shared.control_period)
 
     def _subscribe_wrenches(self, law: ControlLaw) -> None:
         """Wrist wrenches are only taken (and paid for) while a law uses them."""

@@ -151,7 +151,8 @@ class ControlLaw(ABC):
     """A joint-torque control law of the two-arm system.
 
     ``model`` is the model the controller believes (nominal radius); ``gains`` holds
-    the diagonals of K_p, K_D (10) and K (15).  The constructor validates the gains
+    the diagonals of K_p, K_D (10) and K (15); ``control_period`` is the period it is
+    called at.  Plug-in laws take the same three constructor arguments.  The constructor validates the gains
     named in ``gain_names`` (sizes: n_joints for ``kp``/``kd``, 3 for
     ``k_object``) and stores their diagonals as read-only attributes of the same
     names; constant matrices are built here once, not per call.
@@ -165,9 +166,14 @@ class ControlLaw(ABC):
     #: controller node then waits for the wrenches stamped like the joint state.
     uses_tip_wrenches: ClassVar[bool] = False
 
-    def __init__(self, model: CooperativeModel, gains: Gains) -> None:
+    def __init__(self, model: CooperativeModel, gains: Gains, control_period: float = 0.001) -> None:
+        if not (np.isfinite(control_period) and control_period > 0.0):
+            raise ParameterError(f"control_period must be positive and finite, got "
+                                 f"{control_period!r}")
         self.model = model
         self.gains = gains
+        #: The period the law is called at (zero-order hold), seconds.
+        self.control_period = float(control_period)
         n = model.n_joints
         sizes = {"kp": n, "kd": n, "k_object": 3, "kf": 3, "ki": 3,
                  "force_integral_limit": 3}
@@ -247,8 +253,8 @@ class ObjectSpaceLaw(ControlLaw):
     name = "object_space"
     gain_names = ("kd", "k_object")
 
-    def __init__(self, model: CooperativeModel, gains: Gains) -> None:
-        super().__init__(model, gains)
+    def __init__(self, model: CooperativeModel, gains: Gains, control_period: float = 0.001) -> None:
+        super().__init__(model, gains, control_period)
         #: W^+ K (6 x 3) and W^+T (3 x 6), constant.
         self._wpinv_k = self._wpinv * self.k_object[None, :]
         self._wpinv_t = self._wpinv.T.copy()

@@ -55,16 +55,19 @@ IK_PARAMETERS = (
 )
 
 
-def trajectory_to_msg(plan: JointTrajectory) -> JointTrajectoryMsg:
-    """The plan as one JointTrajectory message (stamp = first sample's time)."""
+def trajectory_to_msg(plan: JointTrajectory, period: float) -> JointTrajectoryMsg:
+    """The plan as one JointTrajectory message: stamp = the first sample's time, point k
+    at ``time_from_start`` = k periods exactly (wall-clock times near 1.8e9 s carry only
+    ~0.2 us of float resolution, so offsets come from the index, not from the times)."""
     msg = JointTrajectoryMsg()
     t0_ns = int(round(plan.t[0] * 1e9))
+    period_ns = int(round(period * 1e9))
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t0_ns, 1_000_000_000)
     msg.header.frame_id = "world"
     msg.joint_names = list(JOINT_NAMES)
     points = []
-    for tk, q, qd, qdd in zip(plan.t, plan.q.tolist(), plan.qd.tolist(), plan.qdd.tolist()):
-        sec, nsec = divmod(int(round(tk * 1e9)) - t0_ns, 1_000_000_000)
+    for k, (q, qd, qdd) in enumerate(zip(plan.q.tolist(), plan.qd.tolist(), plan.qdd.tolist())):
+        sec, nsec = divmod(k * period_ns, 1_000_000_000)
         points.append(JointTrajectoryPoint(positions=q, velocities=qd, accelerations=qdd,
                                            time_from_start=Duration(sec=sec, nanosec=nsec)))
     msg.points = points
@@ -135,7 +138,7 @@ class IkNode(Node):
 
     def _publish(self, plan: JointTrajectory) -> None:
         self.plan = plan
-        self._publisher.publish(trajectory_to_msg(plan))
+        self._publisher.publish(trajectory_to_msg(plan, self._shared.control_period))
         self.get_logger().info(f"reference published: {len(plan)} samples from t = {plan.t[0]:.3f} s "
                                f"to object pose {np.round(plan.object_pose[-1], 4).tolist()}")
 

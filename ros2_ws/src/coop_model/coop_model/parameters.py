@@ -160,6 +160,12 @@ class ArmParameters:
         lengths = require_vector(params, "arm.link_lengths", len(_lookup_list(params, "arm.link_lengths")),
                                  positive=True)
         n = lengths.size
+        for key in ("arm.link_com", "arm.link_mass", "arm.link_inertia"):
+            # name the link table too: the size is set by arm.link_lengths
+            items = _lookup_list(params, key)
+            if len(items) != n:
+                raise ParameterError(f"parameter '{key}' must have {n} values, one per link of "
+                                     f"'arm.link_lengths' ({n} values), got {len(items)}: {items!r}")
         com = require_vector(params, "arm.link_com", n, positive=True)
         for k in range(n):
             if com[k] > lengths[k]:

@@ -95,6 +95,14 @@ SHARED_PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("gains.kd", "damping diag K_D of both laws [N m s/rad]", "double_array"),
     ParameterSpec("gains.k_object", "object-space law (15) stiffness diag K [N/m, N/m, N m/rad]",
                   "double_array"),
+    ParameterSpec("gains.kf", "object_space_force law: internal-force proportional gain diag "
+                  "(fx, fy, mz) [N/N]", "double_array"),
+    ParameterSpec("gains.ki", "object_space_force law: internal-force integral gain diag [1/s]",
+                  "double_array"),
+    ParameterSpec("gains.force_integral_limit", "object_space_force law: anti-windup clamp of "
+                  "the integral (fx, fy, mz) [N, N, N m]", "double_array"),
+    ParameterSpec("gains.squeeze", "object_space_force law: desired squeeze, normal force along "
+                  "the grasp axis (> 0 compresses) [N]"),
 )
 
 

@@ -164,7 +164,7 @@ class SimNode(Node):
         self.create_service(Trigger, "~/release", self._on_release)
         self.create_service(Trigger, "~/start", self._on_start)
         if config.mode == "lock_step":
-            self._timer = self.create_timer(0.002, self._lock_step_watchdog)
+            self._timer = self._make_watchdog(config.command_timeout)
         else:
             self._timer = self.create_timer(config.shared.control_period, self._real_time_tick)
         self.get_logger().info(
@@ -174,8 +174,16 @@ class SimNode(Node):
             self.start()
 
     # ----------------------------------------------------------------- parameters
+    def _make_watchdog(self, command_timeout: float):
+        """Lock-step: a timer that only has to notice a missing command (a quarter of
+        the timeout, between 1 and 50 ms)."""
+        return self.create_timer(min(0.05, max(1e-3, command_timeout / 4)), self._lock_step_watchdog)
+
     def _apply(self, candidate: Mapping[str, Any]) -> None:
         config = SimConfig.from_parameters(candidate)
+        if config.mode == "lock_step" and config.command_timeout != self._config.command_timeout:
+            self.destroy_timer(self._timer)
+            self._timer = self._make_watchdog(config.command_timeout)
         self._config = config
         self._fallback.hold_timeout = config.hold_timeout
         self._fallback.brake_damping = config.brake_damping
@@ -354,11 +362,10 @@ class SimNode(Node):
         self._msg_clock.clock.sec, self._msg_clock.clock.nanosec = clock_sec, clock_nanosec
         self._pub_clock.publish(self._msg_clock)
         period = self._config.shared.control_period
-        stamp = Time(sec=sec, nanosec=nanosec)
         if self._step % max(1, int(round(self._config.marker_period / period))) == 0:
-            self._pub_markers.publish(scene_markers(self._sim.model, state, out, stamp))
+            self._pub_markers.publish(scene_markers(self._sim.model, state, out, Time(sec=sec, nanosec=nanosec)))
         if self._finished or self._step % max(1, int(round(self._config.diagnostics_period / period))) == 0:
-            self._publish_diagnostics(stamp)
+            self._publish_diagnostics(Time(sec=sec, nanosec=nanosec))
 
     def _publish_diagnostics(self, stamp: Time) -> None:
         wall = max(time.monotonic() - self._wall_start, 1e-9)

@@ -1,0 +1,119 @@
+"""Real-time benchmark: one OS process per node, real-time mode, 10 s.
+
+The simulator steps on its 1 kHz wall-clock timer with the newest command; the
+controller computes on its own 1 kHz timer from the newest state.  Measured here, by
+a separate listener process (this one): the period between consecutive
+``effort_commands`` arrivals (p50, p99, max, in ms) and, from the simulator's last
+``diagnostics``, the fraction of steps that found a command newer than the last
+(``fresh_command_fraction``).  Peer: a bare rclpy 1 kHz timer in this process,
+spun the same way, measured in the same run (``bare_timer_period_p99_ms``).
+"""
+from __future__ import annotations
+
+import subprocess
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from coop_model.ros_support import make_executor
+
+DURATION = 10.0
+
+
+def _percentiles(periods_ms: np.ndarray) -> dict:
+    return {"p50_ms": round(float(np.percentile(periods_ms, 50)), 4),
+            "p99_ms": round(float(np.percentile(periods_ms, 99)), 4),
+            "max_ms": round(float(periods_ms.max()), 3)}
+
+
+def _bare_timer(context: Context, seconds: float = 3.0) -> np.ndarray:
+    node = Node("bench_bare_timer", context=context)
+    executor = make_executor(context)
+    executor.add_node(node)
+    ticks: list[float] = []
+    node.create_timer(1e-3, lambda: ticks.append(time.perf_counter()))
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+    executor.remove_node(node)
+    node.destroy_node()
+    return np.diff(ticks) * 1e3
+
+
+def run() -> dict:
+    bindir = Path(sys.executable).parent
+    common = ["-p", "use_sim_time:=false"]
+    commands = [
+        [str(bindir / "sim_node"), "--ros-args", "-p", "mode:=real_time", "-p", "autostart:=false",
+         "-p", f"duration:={DURATION + 3.0}", *common],
+        [str(bindir / "ik_node"), "--ros-args", "-p", "start_delay:=3.0", *common],
+        [str(bindir / "controller_node"), "--ros-args", "-p", "mode:=real_time",
+         "-p", "control_law:=object_space", *common],
+    ]
+    context = Context()
+    rclpy.init(context=context)
+    listener = Node("bench_realtime_listener", context=context)
+    executor = make_executor(context)
+    executor.add_node(listener)
+    arrivals: list[float] = []
+    diagnostics: dict[str, str] = {}
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    listener.create_subscription(JointState, "effort_commands",
+                                 lambda m: arrivals.append(time.perf_counter()), reliable)
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == "coop_sim":
+                diagnostics.update({kv.key: kv.value for kv in status.values})
+    listener.create_subscription(DiagnosticArray, "diagnostics", on_diagnostics, reliable)
+    processes = [subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL) for c in commands]
+    try:
+        from std_srvs.srv import Trigger
+        start = listener.create_client(Trigger, "/coop_sim/start")
+        deadline = time.monotonic() + 60
+        while not (start.service_is_ready() and listener.count_publishers("/effort_commands") >= 1):
+            if time.monotonic() > deadline:
+                raise RuntimeError("real-time graph did not come up")
+            executor.spin_once(timeout_sec=0.05)
+        time.sleep(1.0)
+        future = start.call_async(Trigger.Request())
+        while not future.done():
+            executor.spin_once(timeout_sec=0.05)
+        began = time.monotonic()
+        arrivals.clear()
+        while time.monotonic() - began < DURATION:
+            executor.spin_once(timeout_sec=0.05)
+        measured = list(arrivals)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        for p in processes:
+            p.send_signal(signal.SIGINT)
+        for p in processes:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    periods = np.diff(measured) * 1e3
+    bare = _bare_timer(context)
+    executor.remove_node(listener)
+    listener.destroy_node()
+    rclpy.try_shutdown(context=context)
+    out = {f"period_{k}": v for k, v in _percentiles(periods).items()}
+    out.update({"commands": len(measured),
+                "fresh_command_fraction": float(diagnostics.get("fresh_command_fraction", "nan")),
+                "sim_steps": int(diagnostics.get("steps", "0")),
+                "missed_commands": int(diagnostics.get("missed_commands", "0"))})
+    out.update({f"bare_timer_period_{k}": v for k, v in _percentiles(bare).items()})
+    return out

@@ -1,0 +1,143 @@
+"""The case-study metrics on plain arrays (case-study.md sections 5 and 7).
+
+- Object location error: desired minus measured object pose, e = x_d - x (the sign of
+  the controller's r), yaw wrapped to [-pi, pi).  The desired pose is the NOMINAL
+  kinematics applied to the joint reference, x_d = mean of the two arms' object poses
+  ``model.object_poses(q_d)`` (yaw averaged on the circle), with q_d interpolated
+  linearly at the measured pose times (held outside the plan).
+- Steady state: the mean over the last ``window`` = 0.2 s of each series (samples with
+  t >= t_last - window, t_last the series' last time).
+- Peak: max over the run of |(fx, fy)| of arm 2's tip force.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .errors import BagError
+from .series import RunSeries, series_from_bag
+
+__all__ = ["nominal_model", "desired_object_pose", "object_error", "steady_state_mean",
+           "metrics_from_series", "metrics_document", "analyze", "STEADY_WINDOW", "wrap"]
+
+#: "steady state means the mean over the last 0.2 s" (case-study.md section 5).
+STEADY_WINDOW = 0.2
+_EPS = 1e-9
+
+
+def nominal_model():
+    """The nominal cooperative model from the project's parameter file."""
+    from coop_model import CooperativeModel
+    from coop_model.parameters import CaseStudyParameters, default_parameter_file
+    return CooperativeModel.from_parameters(CaseStudyParameters.from_file(default_parameter_file()))
+
+
+def wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    """Angles wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def interpolate_reference(series: RunSeries, times: np.ndarray) -> np.ndarray:
+    """q_d at ``times`` (linear per joint, held before the first / after the last point)."""
+    ref_t, ref_q = series.reference_time, series.reference_positions
+    return np.column_stack([np.interp(times, ref_t, ref_q[:, j]) for j in range(ref_q.shape[1])])
+
+
+def desired_object_pose(q_d: np.ndarray, model: Any) -> np.ndarray:
+    """Desired object pose (N, 3) from joint references (N, 6): mean of the two arms'
+    nominal object poses, yaw averaged as arm 1's yaw + half the wrapped difference."""
+    out = np.empty((q_d.shape[0], 3))
+    cache: dict[bytes, np.ndarray] = {}
+    for i, q in enumerate(q_d):
+        key = q.tobytes()
+        pose = cache.get(key)
+        if pose is None:
+            poses = model.object_poses(q)
+            pose = np.array([0.5 * (poses[0, 0] + poses[1, 0]), 0.5 * (poses[0, 1] + poses[1, 1]),
+                             poses[0, 2] + 0.5 * float(wrap(poses[1, 2] - poses[0, 2]))])
+            cache[key] = pose
+        out[i] = pose
+    return out
+
+
+def object_error(series: RunSeries, model: Any | None = None) -> np.ndarray:
+    """Object location error e = x_d - x at the measured pose times, (N, 3)."""
+    model = nominal_model() if model is None else model
+    desired = desired_object_pose(interpolate_reference(series, series.pose_time), model)
+    error = desired - series.pose
+    error[:, 2] = wrap(error[:, 2])
+    return error
+
+
+def steady_state_mean(times: np.ndarray, values: np.ndarray,
+                      window: float = STEADY_WINDOW) -> np.ndarray:
+    """Mean of ``values`` over the samples with t >= t_last - window."""
+    if len(times) == 0:
+        return np.full(values.shape[1] if values.ndim == 2 else 1, np.nan)
+    mask = times >= times[-1] - window - _EPS
+    return values[mask].mean(axis=0)
+
+
+def _floats(values: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(values, dtype=float).ravel()]
+
+
+def metrics_from_series(series: RunSeries, model: Any | None = None,
+                        error: np.ndarray | None = None,
+                        window: float = STEADY_WINDOW) -> dict[str, Any]:
+    """The per-law entry of metrics.json for one run."""
+    error = object_error(series, model) if error is None else error
+    force = np.asarray(series.arm2_force, dtype=float).reshape(-1, 2)
+    internal = np.asarray(series.internal_wrench, dtype=float).reshape(-1, 3)
+    peak = float(np.max(np.hypot(force[:, 0], force[:, 1]))) if len(force) else float("nan")
+    return {
+        "steady_state": {
+            "object_error": _floats(steady_state_mean(series.pose_time, error, window)),
+            "internal_wrench": _floats(steady_state_mean(series.internal_time, internal, window)),
+            "arm2_tip_force": _floats(steady_state_mean(series.arm2_time, force, window)),
+        },
+        "peak": {"arm2_tip_force_norm": peak},
+        "samples": int(len(series.pose_time)),
+    }
+
+
+def metrics_document(runs: Iterable[RunSeries], model: Any | None = None,
+                     errors: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+    """{"laws": {law: metrics}} for several runs (law names must be distinct)."""
+    model = nominal_model() if model is None else model
+    laws: dict[str, Any] = {}
+    for run in runs:
+        if run.law in laws:
+            raise BagError(f"two runs with the same law {run.law!r} ({run.source}); "
+                           f"record them with distinct --law names")
+        err = errors.get(run.law) if errors else None
+        laws[run.law] = metrics_from_series(run, model, err)
+    return {"laws": laws}
+
+
+def analyze(bags: Iterable[str | Path], out_dir: str | Path, *, model: Any | None = None,
+            figures: bool = True) -> dict[str, Any]:
+    """Read ``bags``, write metrics.json, report.md and the figures into ``out_dir``;
+    returns the metrics document."""
+    model = nominal_model() if model is None else model
+    runs = [series_from_bag(b) for b in bags]
+    if not runs:
+        raise BagError("no bags given")
+    errors = {r.law: object_error(r, model) for r in runs}
+    document = metrics_document(runs, model, errors)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
+        names: list[str] = []
+        if figures:
+            from .figures import write_figures
+            names = write_figures(runs, errors, out)
+        from .report import report_markdown
+        (out / "report.md").write_text(report_markdown(document, runs, names), encoding="utf-8")
+    except OSError as exc:
+        raise BagError(f"cannot write results to {out}: {exc.strerror or exc}") from None
+    return document

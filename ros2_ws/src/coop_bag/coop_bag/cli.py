@@ -1,0 +1,223 @@
+"""``coop_bag``: record, play, analyze, recover and inspect rosbag2-compatible MCAP bags.
+
+    coop_bag record -o DIR [--topics T ...] [--law LAW] [--use-sim-time] [--ros-args ...]
+    coop_bag play BAG [--rate R] [--start-offset S] [--topics T ...] [--remap OLD:=NEW ...]
+    coop_bag analyze BAG [BAG ...] --out DIR
+    coop_bag recover BAG
+    coop_bag info BAG
+
+Expected failures (missing, truncated or foreign files, existing output, full disk)
+print one line naming the file and exit with status 1; SIGINT/SIGTERM end record and
+play cleanly (the bag is finished) with status 0.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from typing import Callable, Sequence
+
+from .errors import BagError
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every sub-command."""
+    parser = argparse.ArgumentParser(prog="coop_bag", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    rec = sub.add_parser("record", help="record topics into a new bag (node coop_recorder)")
+    rec.add_argument("-o", "--output", required=True, help="new bag directory")
+    rec.add_argument("--topics", nargs="+", help="topics to record (default: every topic)")
+    rec.add_argument("--exclude", nargs="+", default=[], help="topics not to record")
+    rec.add_argument("--law", help="control law of the run (custom_data coop.control_law)")
+    rec.add_argument("--custom", action="append", default=[], metavar="KEY=VALUE",
+                     help="extra custom_data entry in metadata.yaml")
+    rec.add_argument("--use-sim-time", action="store_true", help="log times from /clock")
+    rec.add_argument("--compression", default="zstd", help="chunk compression: zstd, lz4, none")
+    rec.add_argument("--chunk-size", type=int, default=786432, help="chunk size in bytes")
+    rec.add_argument("--chunk-interval", type=float, default=1.0,
+                     help="close a chunk at least this often [s] (bounds the loss on a crash)")
+    rec.add_argument("--queue-depth", type=int, default=5000, help="subscription queue depth")
+    rec.add_argument("--duration", type=float, help="stop after this many seconds")
+
+    play = sub.add_parser("play", help="republish a bag with its timing (node coop_player)")
+    play.add_argument("bag")
+    play.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    play.add_argument("--start-offset", type=float, default=0.0, help="skip this much [s]")
+    play.add_argument("--topics", nargs="+", help="topics to replay (default: all)")
+    play.add_argument("--remap", nargs="+", action="extend", default=[], metavar="OLD:=NEW")
+    play.add_argument("--no-clock", action="store_true", help="do not publish /clock")
+    play.add_argument("--delay", type=float, default=0.5,
+                      help="wait this long [s] for subscribers before starting")
+
+    ana = sub.add_parser("analyze", help="metrics.json, report.md and figures from bags")
+    ana.add_argument("bags", nargs="+")
+    ana.add_argument("--out", required=True, help="output directory")
+    ana.add_argument("--no-figures", action="store_true")
+
+    recover = sub.add_parser("recover", help="rewrite an unfinished bag into a complete one")
+    recover.add_argument("bag")
+
+    info = sub.add_parser("info", help="summary of a bag")
+    info.add_argument("bag")
+    return parser
+
+
+def _install_stop_handlers() -> threading.Event:
+    stop = threading.Event()
+
+    def handler(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+def _spin_until(node: object, done: Callable[[], bool], stop: threading.Event) -> None:
+    from coop_model.ros_support import make_executor, spin_until
+
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        spin_until(executor, lambda: stop.is_set() or done())
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+
+
+def _ros_init(ros_args: list[str]) -> None:
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=["coop_bag", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+
+
+def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
+    import rclpy
+
+    from .recorder import Recorder
+
+    custom = {}
+    for item in args.custom:
+        if "=" not in item:
+            raise BagError(f"--custom {item!r} is not KEY=VALUE")
+        key, value = item.split("=", 1)
+        custom[key] = value
+    stop = _install_stop_handlers()
+    _ros_init(ros_args)
+    try:
+        recorder = Recorder(args.output, topics=args.topics, law=args.law, custom_data=custom,
+                            use_sim_time=args.use_sim_time, compression=args.compression,
+                            chunk_size=args.chunk_size, chunk_interval=args.chunk_interval,
+                            queue_depth=args.queue_depth, exclude=args.exclude)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        try:
+            _spin_until(recorder, lambda: recorder.error is not None or
+                        (deadline is not None and time.monotonic() >= deadline), stop)
+        finally:
+            recorder.close()
+            error = recorder.error
+            counts = recorder.message_counts()
+            recorder.destroy_node()
+        print(f"recorded {sum(counts.values())} messages to {args.output}", file=sys.stderr)
+        if error is not None:
+            raise error
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+
+def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
+    import rclpy
+
+    from .player import Player, parse_remaps
+
+    remap = parse_remaps(args.remap)
+    stop = _install_stop_handlers()
+    _ros_init(ros_args)
+    try:
+        player = Player(args.bag, rate=args.rate, start_offset=args.start_offset,
+                        topics=args.topics, remap=remap, clock=not args.no_clock,
+                        start_delay=args.delay)
+        try:
+            _spin_until(player, lambda: player.done, stop)
+        finally:
+            published = sum(player.published.values())
+            player.destroy_node()
+        print(f"published {published} messages", file=sys.stderr)
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from .analysis import analyze
+
+    document = analyze(args.bags, args.out, figures=not args.no_figures)
+    for law, metrics in document["laws"].items():
+        ss = metrics["steady_state"]
+        print(f"{law}: object_error={ss['object_error']} internal_wrench={ss['internal_wrench']} "
+              f"arm2_tip_force={ss['arm2_tip_force']}")
+    print(f"wrote {args.out}/metrics.json and report.md")
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from .recover import recover_bag
+
+    result = recover_bag(args.bag)
+    print(f"recovered {result['messages']} messages into {args.bag} (read stopped at: "
+          f"{result['stopped']})")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from .reader import open_bag
+
+    bag = open_bag(args.bag)
+    stats = bag.statistics
+    start, end = stats.message_start_time, stats.message_end_time
+    print(json.dumps({
+        "path": str(bag.mcap_path), "law": bag.law, "custom_data": bag.custom_data,
+        "messages": stats.message_count, "duration_s": (end - start) * 1e-9,
+        "start_ns": start, "chunks": len(bag.chunk_indexes),
+        "compression": sorted({i.compression for i in bag.chunk_indexes}),
+        "topics": {t: {"type": bag.topics[t], "count": c}
+                   for t, c in sorted(bag.message_counts().items())},
+    }, indent=2))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``coop_bag`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if "--ros-args" in argv:
+        index = argv.index("--ros-args")
+        argv, ros_args = argv[:index], argv[index:]
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "record":
+            return _record(args, ros_args)
+        if args.command == "play":
+            return _play(args, ros_args)
+        if args.command == "analyze":
+            return _analyze(args)
+        if args.command == "recover":
+            return _recover(args)
+        return _info(args)
+    except BagError as exc:
+        print(f"coop_bag {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

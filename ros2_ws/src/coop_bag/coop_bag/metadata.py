@@ -1,0 +1,88 @@
+"""``metadata.yaml`` of a rosbag2 bag directory (version 9, as rosbag2 Jazzy writes it)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import BagError
+
+__all__ = ["TopicRecord", "build_metadata", "write_metadata", "read_metadata", "METADATA_FILE",
+           "LAW_KEY", "ROS_DISTRO"]
+
+METADATA_FILE = "metadata.yaml"
+#: custom_data key holding the control law of a run (``coop_bag record --law``).
+LAW_KEY = "coop.control_law"
+ROS_DISTRO = "jazzy"
+
+
+@dataclass
+class TopicRecord:
+    """What the bag knows about one topic."""
+
+    name: str
+    type_name: str
+    offered_qos_profiles: list[dict[str, Any]] = field(default_factory=list)
+    type_hash: str = ""
+    message_count: int = 0
+
+
+def build_metadata(files: list[tuple[str, int, int, int]], topics: list[TopicRecord],
+                   custom_data: dict[str, str] | None) -> dict[str, Any]:
+    """The metadata document.  ``files``: (relative path, start ns, end ns, count)."""
+    starts = [f[1] for f in files if f[3]]
+    ends = [f[2] for f in files if f[3]]
+    start = min(starts) if starts else 0
+    duration = (max(ends) - start) if ends else 0
+    return {"rosbag2_bagfile_information": {
+        "version": 9,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": int(duration)},
+        "starting_time": {"nanoseconds_since_epoch": int(start)},
+        "message_count": int(sum(f[3] for f in files)),
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": t.name, "type": t.type_name,
+                                "serialization_format": "cdr",
+                                "offered_qos_profiles": t.offered_qos_profiles,
+                                "type_description_hash": t.type_hash},
+             "message_count": int(t.message_count)} for t in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [f[0] for f in files],
+        "files": [{"path": f[0], "starting_time": {"nanoseconds_since_epoch": int(f[1] if f[3] else 0)},
+                   "duration": {"nanoseconds": int(f[2] - f[1] if f[3] else 0)},
+                   "message_count": int(f[3])} for f in files],
+        "custom_data": dict(custom_data) if custom_data else None,
+        "ros_distro": ROS_DISTRO,
+    }}
+
+
+def dump_metadata(document: dict[str, Any]) -> str:
+    """YAML text of a metadata document."""
+    return yaml.safe_dump(document, default_flow_style=False, sort_keys=False)
+
+
+def write_metadata(directory: Path, document: dict[str, Any]) -> Path:
+    """Write ``metadata.yaml`` atomically into ``directory``."""
+    path = Path(directory) / METADATA_FILE
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(dump_metadata(document), encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def read_metadata(directory: Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping of a bag directory."""
+    path = Path(directory) / METADATA_FILE
+    try:
+        document = yaml.safe_load(path.read_text(encoding="utf-8"))
+        info = document["rosbag2_bagfile_information"]
+    except FileNotFoundError:
+        raise BagError(f"{path}: no such file") from None
+    except (yaml.YAMLError, TypeError, KeyError, UnicodeDecodeError) as exc:
+        raise BagError(f"{path}: not a rosbag2 metadata file ({exc.__class__.__name__})") from None
+    if not isinstance(info, dict):
+        raise BagError(f"{path}: not a rosbag2 metadata file")
+    return info

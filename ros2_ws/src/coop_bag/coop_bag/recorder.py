@@ -1,0 +1,225 @@
+"""The recorder node ``coop_recorder``: subscribes (raw CDR) to the chosen topics and
+writes them to a :class:`~coop_bag.writer.BagWriter` from a background thread.
+
+- Topics: the graph contract (:data:`~coop_bag.topics.GRAPH_TOPICS`) from the start,
+  plus every other topic that appears in the graph (polled every
+  ``discovery_period``); or only the topics given.
+- QoS: reliable unless a publisher is best effort; transient local when every
+  publisher is (``joint_reference``); deep subscription queues (``queue_depth``) so
+  bursts at 1 kHz are buffered in the middleware, not dropped.
+- Log time: the node's clock (simulation time with ``use_sim_time``); publish time:
+  the publisher's source timestamp.
+- The callbacks only append to a queue; serialisation to chunks and compression run
+  on the writer thread.  :meth:`Recorder.close` drains the queue and finishes the bag.
+"""
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+from .errors import BagError
+from .metadata import LAW_KEY
+from .qos import qos_to_dict, recording_qos
+from .schemas import message_class
+from .topics import GRAPH_TOPICS, absolute_topic
+from .writer import DEFAULT_CHUNK_SIZE, BagWriter
+
+__all__ = ["Recorder", "NODE_NAME"]
+
+NODE_NAME = "coop_recorder"
+_HIDDEN = ("/_",)
+
+
+class Recorder(Node):
+    """Record topics into a new bag directory ``output``.
+
+    ``topics=None`` records every topic of the graph.  ``law`` is stored as custom data
+    ``coop.control_law`` (what ``coop_bag analyze`` names the run by).
+    """
+
+    def __init__(self, output: str | Path, *, topics: Iterable[str] | None = None,
+                 law: str | None = None, custom_data: dict[str, str] | None = None,
+                 use_sim_time: bool = False, compression: str = "zstd",
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_interval: float = 1.0,
+                 queue_depth: int = 5000, discovery_period: float = 0.25,
+                 exclude: Iterable[str] = (), node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
+        custom = dict(custom_data or {})
+        if law:
+            custom[LAW_KEY] = law
+        # Fails (BagError) before any ROS entity exists: exists / unwritable / disk full.
+        self.writer = BagWriter(output, compression=compression, chunk_size=chunk_size,
+                                chunk_interval=chunk_interval, custom_data=custom)
+        overrides = list(node_kwargs.pop("parameter_overrides", []))
+        if use_sim_time:
+            overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))
+        super().__init__(node_name, parameter_overrides=overrides, **node_kwargs)
+        self._all = topics is None
+        self._wanted = None if topics is None else {absolute_topic(t) for t in topics}
+        self._exclude = {absolute_topic(t) for t in exclude}
+        self._depth = int(queue_depth)
+        self._queue: collections.deque = collections.deque()
+        self._subs: dict[str, Any] = {}
+        self._channel: dict[str, int] = {}
+        self._types: dict[str, str] = {}
+        self._reliable: dict[str, bool] = {}
+        self._fallback_qos: dict[str, list[dict[str, Any]]] = {}
+        self._received = collections.Counter()
+        self._error: BagError | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        for topic in GRAPH_TOPICS:
+            if self._selected(topic.name):
+                self._subscribe(topic.name, topic.type_name, True, topic.transient_local, None)
+        self._discover()
+        self._discovery_timer = self.create_timer(discovery_period, self._discover)
+        self._thread = threading.Thread(target=self._write_loop, name="coop_recorder_writer",
+                                        daemon=True)
+        self._thread.start()
+        self.get_logger().info(f"recording to {self.writer.path}")
+
+    # -- topics -------------------------------------------------------------------------
+    def _selected(self, name: str) -> bool:
+        if name in self._exclude:
+            return False
+        if self._wanted is not None:
+            return name in self._wanted
+        return not any(part.startswith("_") for part in name.split("/"))
+
+    def _subscribe(self, name: str, type_name: str, reliable: bool, transient_local: bool,
+                   offered: list[dict[str, Any]] | None = None) -> None:
+        try:
+            msg_type = message_class(type_name)
+        except BagError as exc:
+            self.get_logger().warning(f"not recording {name}: {exc}")
+            self._types[name] = type_name
+            return
+        depth = 10 if transient_local else self._depth
+        qos = recording_qos(reliable, transient_local, depth)
+        self._fallback_qos[name] = [qos_to_dict(qos)]
+        queue_append = self._queue.append
+        now = self.get_clock().now
+
+        def callback(data: bytes, info: Any = None) -> None:
+            # rclpy's default executor passes the message info; the events executor
+            # calls with the message alone
+            source = info.get("source_timestamp") if isinstance(info, dict) else None
+            queue_append((name, data, now().nanoseconds, source))
+
+        old = self._subs.pop(name, None)
+        if old is not None:
+            self.destroy_subscription(old)
+        self._types[name] = type_name
+        try:
+            self._subs[name] = self.create_subscription(msg_type, name, callback, qos, raw=True)
+        except Exception as exc:  # noqa: BLE001 - e.g. a type clash in this process
+            self.get_logger().warning(f"not recording {name} [{type_name}]: {exc}")
+            return
+        self._reliable[name] = reliable
+
+    def _discover(self) -> None:
+        """Subscribe to new topics; adapt QoS to the publishers now visible."""
+        for name, types in self.get_topic_names_and_types():
+            if not self._selected(name) or not types:
+                continue
+            publishers = self.get_publishers_info_by_topic(name)
+            if not publishers:
+                continue
+            offered = [qos_to_dict(p.qos_profile) for p in publishers]
+            reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
+            latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                          for p in publishers)
+            known = self._types.get(name)
+            if known is None:
+                self._subscribe(name, types[0], reliable, latched, offered)
+                self.get_logger().info(f"recording {name} [{types[0]}]")
+                continue
+            if known not in types:
+                continue
+            if name in self._subs and self._reliable.get(name) and not reliable:
+                self.get_logger().warning(f"{name}: best-effort publisher, re-subscribing best effort")
+                self._subscribe(name, known, False, latched, offered)
+
+    def _channel_for(self, name: str) -> int:
+        """Channel of ``name``, registered at its first message with the QoS its
+        publishers offer (the same list goes to metadata.yaml, as rosbag2 does)."""
+        channel = self._channel.get(name)
+        if channel is None:
+            try:
+                offered = [qos_to_dict(p.qos_profile) for p in self.get_publishers_info_by_topic(name)]
+            except Exception:  # noqa: BLE001 - context shutting down: use the subscription's
+                offered = []
+            channel = self.writer.add_topic(name, self._types[name],
+                                            offered or self._fallback_qos[name])
+            self._channel[name] = channel
+        return channel
+
+    # -- writing ------------------------------------------------------------------------
+    def _write_loop(self) -> None:
+        queue = self._queue
+        while True:
+            try:
+                name, data, log_time, source = queue.popleft()
+            except IndexError:
+                if self._stop.is_set():
+                    return
+                time.sleep(0.002)
+                with self._lock:
+                    if self._error is None and not self.writer.closed:
+                        try:
+                            self.writer.maybe_flush()
+                        except BagError as exc:
+                            self._fail(exc)
+                continue
+            if self._error is not None:
+                continue
+            with self._lock:
+                try:
+                    self.writer.write(self._channel_for(name), data, log_time, source or log_time)
+                except BagError as exc:
+                    self._fail(exc)
+
+    def _fail(self, exc: BagError) -> None:
+        self._error = exc
+        self.get_logger().error(f"recording stopped: {exc}")
+
+    @property
+    def error(self) -> BagError | None:
+        """The write error that stopped recording, if any (e.g. disk full)."""
+        return self._error
+
+    @property
+    def pending(self) -> int:
+        """Messages received but not yet written."""
+        return len(self._queue)
+
+    def message_counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        with self._lock:
+            return self.writer.topic_counts()
+
+    def close(self) -> dict[str, Any]:
+        """Stop subscribing, write what is queued, finish the bag; returns its metadata."""
+        for sub in list(self._subs.values()):
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self._discovery_timer.cancel()
+        self._stop.set()
+        self._thread.join()
+        with self._lock:
+            document = self.writer.close()
+        self.get_logger().info(f"bag {self.writer.path} closed: "
+                               f"{self.writer.message_count} messages")
+        return document
+
+    def destroy_node(self) -> None:
+        """Close the bag (if still open) and destroy the node."""
+        if not self.writer.closed:
+            self.close()
+        super().destroy_node()

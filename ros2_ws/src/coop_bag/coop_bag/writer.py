@@ -1,0 +1,241 @@
+"""Writing a rosbag2-compatible MCAP bag: a directory with ``<name>_0.mcap`` (profile
+``ros2``, ``ros2msg`` schemas, ``cdr`` messages, compressed chunks, summary and indexes)
+and ``metadata.yaml``.
+
+Every completed chunk goes to the file with one unbuffered write, so after a crash
+(SIGKILL, power loss) the file holds every message up to its last complete chunk;
+``coop_bag recover`` rebuilds the summary.  Chunks close at ``chunk_size`` bytes or
+after ``chunk_interval`` seconds, whichever comes first.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from .errors import BagError
+from .metadata import TopicRecord, build_metadata, dump_metadata, write_metadata
+from .qos import dump_qos_list
+from .schemas import full_message_definition, type_hash
+
+__all__ = ["BagWriter", "available_compressions", "DEFAULT_CHUNK_SIZE", "MIN_FREE_BYTES"]
+
+#: rosbag2's MCAP default chunk size (768 KiB).
+DEFAULT_CHUNK_SIZE = 786432
+#: Refuse to start with less free space than this in the output's file system.
+MIN_FREE_BYTES = 32 * 1024 * 1024
+LIBRARY = "coop_bag 0.1.0 (mcap python)"
+
+
+def available_compressions() -> list[str]:
+    """Chunk compressions the installed mcap writer supports."""
+    names = ["none"]
+    try:
+        import zstandard  # noqa: F401
+        names.append("zstd")
+    except ImportError:
+        pass
+    try:
+        import lz4.frame  # noqa: F401
+        names.append("lz4")
+    except ImportError:
+        pass
+    return names
+
+
+class _UnbufferedFile:
+    """A file the mcap writer writes records to directly (no user-space buffer), so that
+    what has been written survives a kill of the process."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self._pos = 0
+        self.path = path
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            written = os.write(self._fd, view)
+            view = view[written:]
+            self._pos += written
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Nothing is buffered."""
+
+    def fsync(self) -> None:
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class BagWriter:
+    """A bag being written.  Not thread safe: use it from one thread.
+
+    >>> bag = BagWriter("runs/joint_space", custom_data={"coop.control_law": "joint_space"})
+    >>> cid = bag.add_topic("/object/pose", "geometry_msgs/msg/PoseStamped", [qos_dict])
+    >>> bag.write(cid, cdr_bytes, log_time_ns)
+    >>> bag.close()
+    """
+
+    def __init__(self, path: str | Path, *, compression: str = "zstd",
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_interval: float | None = 1.0,
+                 custom_data: dict[str, str] | None = None,
+                 min_free_bytes: int = MIN_FREE_BYTES, file_name: str | None = None) -> None:
+        self.path = Path(path)
+        self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
+        if compression not in available_compressions():
+            raise BagError(f"compression {compression!r} not available; "
+                           f"choose one of {', '.join(available_compressions())}")
+        self._check_output(min_free_bytes)
+        try:
+            self.path.mkdir(parents=True)
+            self.file_name = file_name or f"{self.path.name}_0.mcap"
+            self._file = _UnbufferedFile(self.path / self.file_name)
+        except OSError as exc:
+            raise BagError(f"cannot create bag {self.path}: {exc.strerror or exc}") from None
+        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}[compression]
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=kind)
+        self._schemas: dict[str, int] = {}
+        self._topics: dict[str, TopicRecord] = {}
+        self._channels: dict[str, int] = {}
+        self._channel_topic: dict[int, TopicRecord] = {}
+        self._sequence: dict[int, int] = {}
+        self._start = None
+        self._end = 0
+        self._count = 0
+        self._chunk_interval = chunk_interval
+        self._last_chunk = time.monotonic()
+        self.closed = False
+        self._guard(lambda: self._start_file())
+
+    # -- set up -------------------------------------------------------------------------
+    def _check_output(self, min_free_bytes: int) -> None:
+        if self.path.exists():
+            raise BagError(f"output {self.path} already exists; choose a new directory")
+        parent = self.path.absolute().parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise BagError(f"cannot create bag {self.path}: {parent} is not a directory")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise BagError(f"cannot create bag {self.path}: {parent} is not writable")
+        free = shutil.disk_usage(parent).free
+        if free < min_free_bytes:
+            raise BagError(f"cannot record to {self.path}: only {free} bytes free on its disk "
+                           f"(need at least {min_free_bytes})")
+
+    def _start_file(self) -> None:
+        self._writer.start(profile="ros2", library=LIBRARY)
+        if self.custom_data:
+            # Early, outside any chunk: survives a crash, so `recover` keeps it.
+            self._writer.add_metadata("coop_bag", dict(self.custom_data))
+
+    def _guard(self, action: Any) -> Any:
+        try:
+            return action()
+        except OSError as exc:
+            if exc.errno == errno.ENOSPC:
+                raise BagError(f"disk full while writing {self.path / self.file_name}") from None
+            raise BagError(f"cannot write {self.path / self.file_name}: {exc.strerror or exc}") from None
+
+    # -- writing ------------------------------------------------------------------------
+    def add_topic(self, name: str, type_name: str,
+                  offered_qos_profiles: list[dict[str, Any]] | None = None) -> int:
+        """Register a topic (once); returns its channel id."""
+        if name in self._channels:
+            return self._channels[name]
+        if type_name not in self._schemas:
+            definition = full_message_definition(type_name).encode("utf-8")
+            self._schemas[type_name] = self._guard(
+                lambda: self._writer.register_schema(type_name, "ros2msg", definition))
+        record = TopicRecord(name, type_name, list(offered_qos_profiles or []), type_hash(type_name))
+        metadata = {"offered_qos_profiles": dump_qos_list(record.offered_qos_profiles),
+                    "topic_type_hash": record.type_hash}
+        cid = self._guard(lambda: self._writer.register_channel(
+            name, "cdr", self._schemas[type_name], metadata))
+        self._topics[name] = record
+        self._channels[name] = cid
+        self._channel_topic[cid] = record
+        self._sequence[cid] = 0
+        return cid
+
+    def write(self, channel_id: int, data: bytes, log_time: int,
+              publish_time: int | None = None) -> None:
+        """Append one serialized message (``log_time`` in ns)."""
+        sequence = self._sequence[channel_id]
+        self._sequence[channel_id] = sequence + 1
+        self._guard(lambda: self._writer.add_message(
+            channel_id, log_time, data, log_time if publish_time is None else publish_time,
+            sequence))
+        self._channel_topic[channel_id].message_count += 1
+        self._count += 1
+        if self._start is None or log_time < self._start:
+            self._start = log_time
+        if log_time > self._end:
+            self._end = log_time
+        if self._chunk_interval is not None:
+            self.maybe_flush()
+
+    def maybe_flush(self, now: float | None = None) -> None:
+        """Close the open chunk when it is older than ``chunk_interval`` seconds."""
+        now = time.monotonic() if now is None else now
+        if now - self._last_chunk >= (self._chunk_interval or 0.0):
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and write it to the file."""
+        self._guard(self._writer.flush)
+        self._last_chunk = time.monotonic()
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far."""
+        return self._count
+
+    def topic_types(self) -> dict[str, str]:
+        """Topic -> type name of the registered topics."""
+        return {name: t.type_name for name, t in self._topics.items()}
+
+    def topic_counts(self) -> dict[str, int]:
+        """Messages written so far, per topic."""
+        return {name: t.message_count for name, t in self._topics.items()}
+
+    def metadata_document(self) -> dict[str, Any]:
+        """The metadata.yaml document for what has been written."""
+        files = [(self.file_name, self._start or 0, self._end, self._count)]
+        return build_metadata(files, list(self._topics.values()), self.custom_data)
+
+    def close(self) -> dict[str, Any]:
+        """Finish the MCAP file (summary, indexes, footer) and write metadata.yaml."""
+        if self.closed:
+            return self.metadata_document()
+        self.closed = True
+        document = self.metadata_document()
+        serialized = dump_metadata(document["rosbag2_bagfile_information"])
+        try:
+            self._guard(lambda: self._writer.add_metadata(
+                "rosbag2", {"serialized_metadata": serialized, "ROS_DISTRO": "jazzy"}))
+            self._guard(self._writer.finish)
+            self._guard(self._file.fsync)
+        finally:
+            self._file.close()
+        write_metadata(self.path, document)
+        return document
+
+    def abort(self) -> None:
+        """Close the file without a summary (what a crash leaves; for tests)."""
+        self.closed = True
+        self._file.close()

@@ -1,0 +1,81 @@
+"""Missing, empty, truncated and foreign files: a clear error naming the file, from the
+API (BagError) and from the CLI (non-zero exit, one line, no traceback)."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+from mcap.writer import Writer
+
+from test_bag_helpers import COOP_BAG, ros_env
+from coop_bag.errors import BagError
+from coop_bag.series import series_from_bag
+from coop_bag.synthetic import SyntheticRun, write_synthetic_bag
+
+
+@pytest.fixture(scope="module")
+def good_bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("errors") / "joint_space"
+    write_synthetic_bag(path, SyntheticRun(duration=0.5))
+    return path
+
+
+def _cli_analyze(path: Path, tmp_path: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([COOP_BAG, "analyze", str(path), "--out", str(tmp_path / "out")],
+                          env=ros_env(), capture_output=True, text=True, timeout=60)
+
+
+def _assert_clear_error(result: subprocess.CompletedProcess, path: Path, words: str) -> None:
+    assert result.returncode != 0
+    assert str(path) in result.stderr and words in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_truncated_bag_is_a_clear_error_naming_the_file(good_bag, tmp_path):
+    data = next(good_bag.glob("*.mcap")).read_bytes()
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(BagError, match="truncated"):
+        series_from_bag(truncated)
+    _assert_clear_error(_cli_analyze(truncated, tmp_path), truncated, "truncated")
+
+
+def test_empty_file_is_a_clear_error_naming_the_file(tmp_path):
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(BagError, match="empty"):
+        series_from_bag(empty)
+    _assert_clear_error(_cli_analyze(empty, tmp_path), empty, "empty")
+
+
+def test_non_mcap_file_is_a_clear_error_naming_the_file(tmp_path):
+    foreign = tmp_path / "notes.mcap"
+    foreign.write_text("just some text, not a bag\n" * 10)
+    with pytest.raises(BagError, match="not an MCAP file"):
+        series_from_bag(foreign)
+    _assert_clear_error(_cli_analyze(foreign, tmp_path), foreign, "not an MCAP file")
+
+
+def test_mcap_without_ros2_profile_is_a_clear_error_naming_the_file(tmp_path):
+    foreign = tmp_path / "foreign.mcap"
+    with foreign.open("wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="", library="test")
+        writer.finish()
+    with pytest.raises(BagError, match="not a ROS 2 bag"):
+        series_from_bag(foreign)
+    _assert_clear_error(_cli_analyze(foreign, tmp_path), foreign, "not a ROS 2 bag")
+
+
+def test_missing_bag_is_a_clear_error_naming_the_path(tmp_path):
+    missing = tmp_path / "nowhere"
+    _assert_clear_error(_cli_analyze(missing, tmp_path), missing, "no such file")
+
+
+def test_record_into_existing_directory_fails_at_start_from_the_cli(tmp_path):
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    result = subprocess.run([COOP_BAG, "record", "-o", str(taken)], env=ros_env(),
+                            capture_output=True, text=True, timeout=60)
+    _assert_clear_error(result, taken, "already exists")

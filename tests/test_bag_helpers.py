@@ -1,0 +1,73 @@
+"""Shared helpers of the tests/test_bag_*.py modules (ROS context, spinning, rosbags); no tests."""
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from collections import Counter
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Callable, Iterator
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+
+VENV_BIN = Path(sys.executable).parent
+COOP_BAG = str(VENV_BIN / "coop_bag")
+
+
+def ros_env() -> dict[str, str]:
+    """Environment for subprocesses: the session's domain, the venv's ament prefix."""
+    env = dict(os.environ)
+    env.setdefault("AMENT_PREFIX_PATH", str(VENV_BIN.parent))
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@contextmanager
+def spinning(context: rclpy.Context, *nodes) -> Iterator[SingleThreadedExecutor]:
+    """Spin ``nodes`` on a background executor for the duration of the block."""
+    executor = SingleThreadedExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        yield executor
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        thread.join(timeout=5.0)
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, period: float = 0.02) -> bool:
+    """Poll ``predicate`` until true or ``timeout`` seconds passed."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period)
+    return predicate()
+
+
+def rosbags_read(path: Path) -> tuple[Counter, dict[str, list], dict[str, str], object]:
+    """Read a bag with rosbags only: (counts per topic, decoded messages per topic,
+    schema (msgtype) per topic, the reader's connections).  Every message is decoded
+    with types built from the bag's own ros2msg definitions."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    store = get_typestore(Stores.EMPTY)
+    counts: Counter = Counter()
+    decoded: dict[str, list] = {}
+    with Reader(path) as reader:
+        types = {}
+        for conn in reader.connections:
+            types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        store.register(types)
+        for conn, _t, raw in reader.messages():
+            decoded.setdefault(conn.topic, []).append(store.deserialize_cdr(raw, conn.msgtype))
+            counts[conn.topic] += 1
+        schemas = {c.topic: c.msgtype for c in reader.connections}
+        connections = list(reader.connections)
+    return counts, decoded, schemas, connections
