@@ -32,7 +32,7 @@ from coop_model.parameters import (CaseStudyParameters, Gains, ParameterError,
 from coop_sim.simulator import ClosedChainSimulator
 
 __all__ = ["CaseStudyTask", "LawSwitch", "ClosedLoopRun", "plan_case_study",
-           "run_case_study", "run_closed_loop"]
+           "run_case_study", "run_closed_loop", "run_series"]
 
 
 @dataclass(frozen=True)
@@ -259,3 +259,16 @@ def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: floa
     true_model = CooperativeModel.from_parameters(params, radius=true_radius)
     simulator = ClosedChainSimulator.assembled(true_model, params.initial_object_pose)
     return run_closed_loop(simulator, laws, schedule, trajectory, n_steps, dt, gains)
+
+
+def run_series(run: ClosedLoopRun, law: str | None = None):
+    """The run as the bag analysis's :class:`~coop_bag.series.RunSeries` (what a bag of
+    the same run holds), so that ``coop_bag.analysis`` works on in-memory runs too."""
+    from coop_bag.series import RunSeries
+    from coop_model.cooperative import JOINT_NAMES
+    return RunSeries(law=law or run.law_names[int(run.law_index[0])], reference_time=run.t,
+                     reference_positions=run.q_d, pose_time=run.t, pose=run.object_pose,
+                     arm2_time=run.t, arm2_force=run.tip_wrenches[:, 1, :2],
+                     internal_time=run.t, internal_wrench=run.internal_wrench,
+                     reference_velocities=run.qd_d, reference_accelerations=run.qdd_d,
+                     source="in-memory closed loop", joint_names=JOINT_NAMES)
