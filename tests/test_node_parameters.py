@@ -36,24 +36,28 @@ NODES = {
     "ik": (IkNode, "coop_ik", SHARED_PARAMETERS + IK_PARAMETERS, {},
            {"k_clik", "duration", "hold"}),
     "controller": (ControllerNode, "coop_controller", SHARED_PARAMETERS + CONTROLLER_PARAMETERS, {},
-                   {"gains.kp", "gains.kd", "gains.k_object", "control_law"}),
+                   {"gains.kp", "gains.kd", "gains.k_object", "gains.kf", "gains.ki",
+                    "gains.force_integral_limit", "gains.squeeze", "control_law"}),
 }
 
-#: Arrays whose entries may be zero or negative (positions, poses); every other array
-#: parameter must hold positive values.
-SIGNED_ARRAYS = {"arm1_base", "arm2_base", "initial.joint_positions", "initial.object_pose",
-                 "goal_pose"}
+#: Parameters whose values may be zero or negative (positions, poses, the squeeze
+#: force, where negative pulls); every other number must be positive (or, for the
+#: doubles, at least the declared minimum).
+SIGNED = {"arm1_base", "arm2_base", "initial.joint_positions", "initial.object_pose",
+          "goal_pose", "gains.squeeze"}
 
 
 def bad_values(spec, default) -> dict[str, object]:
     """Values of the spec's kind that the node must refuse, by label."""
     if spec.kind == "double":
-        return {"wrong_type": "text", "integer_for_double": 1, "nan": math.nan, "inf": math.inf,
-                "negative": -1.0}
+        values = {"wrong_type": "text", "integer_for_double": 1, "nan": math.nan, "inf": math.inf}
+        if spec.name not in SIGNED:
+            values["negative"] = -1.0
+        return values
     if spec.kind == "double_array":
         values = {"wrong_type": "text", "wrong_size": list(default) + [float(default[-1])],
                   "nan": [math.nan] * len(default), "inf": [math.inf] * len(default)}
-        if spec.name not in SIGNED_ARRAYS:
+        if spec.name not in SIGNED:
             values["non_positive"] = [0.0] + list(default[1:])
         return values
     if spec.kind == "string":

@@ -8,7 +8,6 @@ The build runs once per module (about 10 s)."""
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -185,7 +184,7 @@ def test_installed_node_comes_up_and_exits_cleanly_on_sigint(launched, observer,
     def up() -> bool:
         published, subscribed = _node_topics(observer, node_name)
         return publishes <= published and subscribes <= subscribed
-    deadline = time.monotonic() + 120.0
+    deadline = time.monotonic() + 300.0   # a first start compiles the numba kernels
     while not up() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
     assert process.poll() is None, f"{executable} exited early: {process.communicate()[1][-3000:]}"

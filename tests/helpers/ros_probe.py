@@ -59,10 +59,5 @@ def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def by_stamp(messages: Iterable[JointState]) -> dict[int, JointState]:
-    """Messages keyed by header stamp (the last one wins)."""
-    return {stamp_ns(m.header.stamp): m for m in messages}
-
-
 def arrays(messages: Iterable[JointState], field: str) -> np.ndarray:
     return np.array([list(getattr(m, field)) for m in messages], dtype=float)

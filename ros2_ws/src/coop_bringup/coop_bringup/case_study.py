@@ -4,6 +4,7 @@
                    [--duration 2.0] [--true-radius 0.105] [--params FILE]
                    [--processes] [--record DIR]
     case_study all --bags bags          # the main job: both laws, recorded and analysed
+    case_study sweep --out bags/sweep   # radius errors x gain scales x laws (coop_sweep)
 
 ``run`` starts the simulator, IK and controller (by default all in this process on
 an events executor; ``--processes``: one OS process per node, as ``ros2 run`` would),
@@ -239,6 +240,8 @@ def _parser() -> argparse.ArgumentParser:
     every.add_argument("--bags", type=Path, default=Path("bags"), help="output directory")
     every.add_argument("--laws", nargs="+", default=["joint_space", "object_space"], help=LAWS_HELP)
     _common(every)
+    sub.add_parser("sweep", help="sweep radius errors and gain scales for every law "
+                   "(see case_study sweep --help)", add_help=False)
     return parser
 
 
@@ -254,12 +257,14 @@ def _run_all(args: argparse.Namespace) -> int:
     out: Path = args.bags
     out.mkdir(parents=True, exist_ok=True)
     bags = []
+    missed = 0
     for law in args.laws:
         bag = out / law
         if bag.exists():
             shutil.rmtree(bag)
         options = RunOptions(law, args.duration, args.true_radius, args.params, None, None, bag)
         summary = (run_in_processes if args.processes else run_in_process)(options)
+        missed += summary.get("missed_commands", 0)
         print(f"{law}: {summary['simulated_s']:.3f} s simulated in {summary['wall_s']:.1f} s wall"
               f"{'' if not summary.get('missed_commands') else ', missed ' + str(summary['missed_commands'])}")
         bags.append(bag)
@@ -267,11 +272,19 @@ def _run_all(args: argparse.Namespace) -> int:
     report = (out / "report.md").read_text()
     print(report.split("\n## Runs")[0].strip())
     print(f"\nbags, metrics.json, report.md and figures in {out}/")
+    if missed:
+        print(f"case_study: warning: {missed} commands were missed (the simulator applied its "
+              f"fallback): the runs are not the paper's", file=sys.stderr)
+        return 2
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``case_study`` (``ros2 run coop_bringup case_study``)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["sweep"]:
+        from .sweep import main_sweep
+        return main_sweep(argv[1:])
     args = _parser().parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     try:

@@ -53,10 +53,12 @@ class InProcessGraph:
     controller: dict[str, Any] = field(default_factory=dict)
     extra_nodes: Sequence[Callable[[Context], Node]] = ()
     with_controller: bool = True
+    #: ROS domain of the graph's context (None: ROS_DOMAIN_ID, read at context init)
+    domain_id: int | None = None
 
     def __post_init__(self) -> None:
         self.context = Context()
-        rclpy.init(context=self.context)
+        rclpy.init(context=self.context, domain_id=self.domain_id)
         self.executor = make_executor(self.context)
         self.nodes: list[Node] = []
         try:

@@ -139,7 +139,22 @@ class ControllerNode(Node):
                                  f"got {name!r}")
         model = self._model or CooperativeModel.from_parameters(shared)
         self._model = model
-        return make_law(name, model, shared.gains, control_period=shared.control_period)
+        law = make_law(name, model, shared.gains, control_period=shared.control_period)
+        # One evaluation now, at the initial configuration: compiles the law's kernels
+        # before the first state arrives (a first-call compile of a second or more would
+        # make a lock-step simulator time out) and rejects a law that cannot run.
+        q0 = shared.initial_joint_positions
+        zeros = np.zeros_like(q0)
+        try:
+            torque = law.compute(Measurement(q0, zeros, np.zeros((2, 3))), Reference(q0, zeros, zeros)).torque
+        except Exception as exc:  # a plug-in law may fail in any way: report it as the parameter's fault
+            raise ParameterError(f"parameter 'control_law': law {name!r} fails at the initial "
+                                 f"configuration: {exc}") from None
+        if np.shape(torque) != q0.shape or not np.isfinite(torque).all():
+            raise ParameterError(f"parameter 'control_law': law {name!r} returns a torque that is not "
+                                 f"{q0.size} finite values at the initial configuration: {torque!r}")
+        law.reset()
+        return law
 
     def _subscribe_wrenches(self, law: ControlLaw) -> None:
         """Wrist wrenches are only taken (and paid for) while a law uses them."""
