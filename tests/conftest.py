@@ -3,5 +3,33 @@ set before any test imports rclpy (architecture.md, Environment)."""
 import os
 import random
 
-os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
+os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 200)))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+import pytest  # noqa: E402  (after the environment is set)
+
+
+@pytest.fixture(scope="module")
+def params():
+    """The project's shared parameters (case-study.md)."""
+    from coop_model import CaseStudyParameters
+    from coop_model.parameters import default_parameter_file
+    return CaseStudyParameters.from_file(default_parameter_file())
+
+
+@pytest.fixture(scope="module")
+def model(params):
+    """The nominal model (radius 0.1): what the IK and the controller believe."""
+    from coop_model import CooperativeModel
+    return CooperativeModel.from_parameters(params)
+
+
+@pytest.fixture(scope="module")
+def context():
+    """A private rclpy context for the module's nodes."""
+    import rclpy
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

@@ -23,14 +23,6 @@ BASE_NS = 5_000_000_000
 
 
 @pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture(scope="module")
 def bag(tmp_path_factory) -> Path:
     """/chatter every 20 ms for 1 s (log times from 5 s), /other alongside."""
     path = tmp_path_factory.mktemp("play") / "timed"

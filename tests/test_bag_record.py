@@ -3,7 +3,6 @@ rosbags (independent reader) and mcap."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
 import rclpy
@@ -24,14 +23,6 @@ from coop_bag.writer import BagWriter
 
 PUBLISHED = {"/joint_states": 300, "/object/pose": 300, "/arm2/tip_wrench": 300,
              "/scene/markers": 20, "/diagnostics": 10, "/extra/chatter": 50, "/joint_reference": 1}
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture(scope="module")

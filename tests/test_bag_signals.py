@@ -7,7 +7,6 @@ import subprocess
 import time
 from pathlib import Path
 
-import pytest
 import rclpy
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
@@ -17,14 +16,6 @@ from test_bag_helpers import COOP_BAG, ros_env, rosbags_read, spinning, wait_for
 
 TOPIC = "/test/counter"
 COUNT = 400
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _record_and_publish(context, out: Path, *extra: str) -> subprocess.Popen:

@@ -6,22 +6,11 @@ import numpy as np
 import pytest
 from coop_ik import clik
 from coop_ik.clik import SINGULARITY_THRESHOLD, ClikPlanner, IkError
-from coop_model import CaseStudyParameters, CooperativeModel, QuinticSegment
-from coop_model.parameters import default_parameter_file
+from coop_model import QuinticSegment
 
 GOAL = np.array([0.3, 0.3, np.pi / 4])
 DURATION = 0.5
 HOLD = 0.2
-
-
-@pytest.fixture(scope="module")
-def params():
-    return CaseStudyParameters.from_file(default_parameter_file())
-
-
-@pytest.fixture(scope="module")
-def model(params):
-    return CooperativeModel.from_parameters(params)
 
 
 @pytest.fixture(scope="module")

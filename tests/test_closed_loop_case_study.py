@@ -10,19 +10,13 @@ import numpy as np
 import pytest
 from coop_bringup.closed_loop import (LawSwitch, plan_case_study, run_case_study)
 from coop_control.laws import UnknownLawError, make_law, Measurement, Reference
-from coop_model import CaseStudyParameters, CooperativeModel
+from coop_model import CooperativeModel
 from coop_model.kinetostatics import grasp_matrix_pinv, internal_basis
-from coop_model.parameters import default_parameter_file
 from coop_sim.simulator import ClosedChainSimulator
 
 LONG = 8.0
 NOMINAL = 0.1
 TRUE = 0.105
-
-
-@pytest.fixture(scope="module")
-def params():
-    return CaseStudyParameters.from_file(default_parameter_file())
 
 
 @pytest.fixture(scope="module")

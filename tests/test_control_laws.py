@@ -8,20 +8,9 @@ import pytest
 from coop_control.laws import (ControlLaw, JointSpaceLaw, LawOutput, Measurement,
                                ObjectSpaceLaw, Reference, UnknownLawError, available_laws,
                                make_law)
-from coop_model import CaseStudyParameters, CooperativeModel
-from coop_model.parameters import Gains, ParameterError, default_parameter_file
+from coop_model.parameters import Gains, ParameterError
 
 H = 1e-6
-
-
-@pytest.fixture(scope="module")
-def params():
-    return CaseStudyParameters.from_file(default_parameter_file())
-
-
-@pytest.fixture(scope="module")
-def model(params):
-    return CooperativeModel.from_parameters(params)
 
 
 @pytest.fixture(scope="module")

@@ -10,24 +10,14 @@ import numpy as np
 import pytest
 from coop_bringup.closed_loop import plan_case_study, run_case_study
 from coop_control.force_law import ObjectSpaceForceLaw, force_loop_poles
-from coop_control.laws import Measurement, Reference, available_laws, make_law
-from coop_model import CaseStudyParameters, CooperativeModel
+from coop_control.laws import Measurement, Reference, available_laws
+from coop_model import CooperativeModel
 from coop_model.parameters import (FORCE_LOOP_DEFAULTS, Gains, ParameterError,
                                    default_parameter_file, load_parameter_file)
 from coop_sim.simulator import ClosedChainSimulator
 
 TRUE = 0.105
 SQUEEZE = 20.0
-
-
-@pytest.fixture(scope="module")
-def params():
-    return CaseStudyParameters.from_file(default_parameter_file())
-
-
-@pytest.fixture(scope="module")
-def model(params):
-    return CooperativeModel.from_parameters(params)
 
 
 @pytest.fixture(scope="module")

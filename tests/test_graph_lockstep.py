@@ -19,20 +19,13 @@ from coop_bringup.closed_loop import run_case_study
 from coop_bringup.graph import InProcessGraph
 from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import IkNode
-from coop_model import CaseStudyParameters
 from coop_model.cooperative import JOINT_NAMES
-from coop_model.parameters import default_parameter_file
 from coop_model.ros_support import make_executor
 from coop_sim.command_gate import REJECTION_REASONS
 from helpers.ros_probe import arrays, probe_factory, stamp_ns
 
 SHORT = 0.3
 TOL = 1e-9
-
-
-@pytest.fixture(scope="module")
-def params():
-    return CaseStudyParameters.from_file(default_parameter_file())
 
 
 def record(law: str, duration: float, switches=(), **graph) -> dict:

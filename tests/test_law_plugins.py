@@ -15,8 +15,7 @@ import pytest
 from coop_bringup.closed_loop import run_case_study
 from coop_control.laws import (ControlLaw, JointSpaceLaw, LawPluginWarning, Measurement,
                                Reference, available_laws, make_law, plugin_errors)
-from coop_model import CaseStudyParameters, CooperativeModel
-from coop_model.parameters import default_parameter_file
+from coop_model import CooperativeModel
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "coop_law_example"
@@ -75,11 +74,6 @@ def installed(tmp_path_factory):
         yield before
     finally:
         _pip("uninstall", "-y", *DISTRIBUTIONS)
-
-
-@pytest.fixture(scope="module")
-def params():
-    return CaseStudyParameters.from_file(default_parameter_file())
 
 
 def _laws():

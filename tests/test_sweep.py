@@ -6,7 +6,6 @@ import csv
 import importlib.metadata
 import json
 
-import numpy as np
 import pytest
 from coop_bringup import sweep
 from coop_bringup.sweep import (CSV_FIELDS, SweepError, SweepGrid, internal_force_slopes,

@@ -16,9 +16,5 @@ setup(
     maintainer_email='team@coop-manipulation.invalid',
     description='Planar arm kinematics and dynamics, cooperative kineto-statics, trajectories and parameters (no ROS).',
     license='Apache-2.0',
-    entry_points={
-        'console_scripts': [
-            
-        ],
-    },
+    entry_points={'console_scripts': []},
 )

@@ -4,7 +4,7 @@ from __future__ import annotations
 from typing import Any, Iterable
 
 import yaml
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
                        ReliabilityPolicy)
 
 __all__ = ["qos_to_dict", "qos_from_dict", "dump_qos_list", "recording_qos", "playback_qos",

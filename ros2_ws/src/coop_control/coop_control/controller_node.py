@@ -97,7 +97,7 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_controller", **kwargs)
-        self._values = declare_parameters(self, _shared_specs() + CONTROLLER_PARAMETERS)
+        self._values = declare_parameters(self, _shared_specs() + CONTROLLER_PARAMETERS, "coop_controller")
         self._mode = require_choice(self._values, "mode", MODES)
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)

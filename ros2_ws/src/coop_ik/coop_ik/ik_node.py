@@ -109,7 +109,7 @@ class IkNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_ik", **kwargs)
-        self._values = declare_parameters(self, SHARED_PARAMETERS + IK_PARAMETERS)
+        self._values = declare_parameters(self, SHARED_PARAMETERS + IK_PARAMETERS, "coop_ik")
         self._shared = CaseStudyParameters.from_parameters(self._values)
         self._model = CooperativeModel.from_parameters(self._shared)
         self._planner = self._make_planner(self._values)

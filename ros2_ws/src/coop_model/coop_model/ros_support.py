@@ -29,7 +29,6 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -106,13 +105,15 @@ SHARED_PARAMETERS: tuple[ParameterSpec, ...] = (
 )
 
 
-def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, Any]:
-    """Declare ``specs`` on ``node`` with defaults from the project's parameter file.
+def declare_parameters(node: Node, specs: Iterable[ParameterSpec], section: str) -> dict[str, Any]:
+    """Declare ``specs`` on ``node`` with defaults from the project's parameter file
+    (its ``/**`` section and the node's own ``section``, e.g. ``coop_sim``: named by the
+    node class, so that a node renamed with ``-r __node:=...`` still finds its defaults).
 
     Returns the values in force (file defaults, then the node's overrides).  A value of
     the wrong type, or outside its range, is a ParameterError naming the parameter.
     """
-    defaults = load_parameter_file(default_parameter_file(), node.get_name())
+    defaults = load_parameter_file(default_parameter_file(), section)
     values: dict[str, Any] = {}
     for spec in specs:
         if spec.name not in defaults:

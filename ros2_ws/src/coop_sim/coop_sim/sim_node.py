@@ -121,7 +121,7 @@ class SimNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_sim", **kwargs)
-        self._values = declare_parameters(self, SHARED_PARAMETERS + SIM_PARAMETERS)
+        self._values = declare_parameters(self, SHARED_PARAMETERS + SIM_PARAMETERS, "coop_sim")
         self._config = SimConfig.from_parameters(self._values)
         guard_parameter_updates(self, self._values, self._apply)
         config = self._config

@@ -1,0 +1,110 @@
+"""Fault injection (issue 6, item 3): a message storm in real time.  Sim, IK and
+controller as OS processes (mode real_time, use_sim_time false); the test process
+publishes malformed effort commands (NaN efforts, wrong names) on ``effort_commands``
+at ~10 kHz for 3 s.  The simulator keeps its 1 kHz step (measured from its own
+diagnostics ``steps`` over the window; asserted >= 0.8 kHz on a loaded 2-core
+machine), rejects the junk, and the valid controller keeps the object near its goal."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+
+from coop_model.cooperative import JOINT_NAMES
+from test_faults_helpers import ProcessGraph
+
+GOAL = np.array([0.3, 0.3])        # the parameter file's goal_pose (x, y)
+STORM_S, RATE_HZ = 3.0, 10_000.0
+
+
+def _window(diagnostics, t0: float, t1: float) -> dict:
+    """Step rate and fresh-command fraction between the first and last diagnostics
+    bracketing [t0, t1] (system time, ns; diagnostics come every 100 steps), from the simulator's own stamps and counters."""
+    before = [d for d in diagnostics if d[1] <= t0]
+    after = [d for d in diagnostics if d[1] >= t1]
+    (_, s0, _, a), (_, s1, _, b) = before[-1], after[0]
+    steps = int(b["steps"]) - int(a["steps"])
+    fresh = float(b["fresh_command_fraction"]) * int(b["steps"]) - float(a["fresh_command_fraction"]) * int(a["steps"])
+    rejected = sum(int(b[f"rejected_{r}"]) - int(a[f"rejected_{r}"]) for r in ("joint_names", "non_finite"))
+    return {"rate_hz": steps / ((s1 - s0) * 1e-9), "fresh": fresh / steps, "steps": steps,
+            "rejected": rejected, "span_s": (s1 - s0) * 1e-9}
+
+
+def _pose_error(poses, t0: float, t1: float) -> float:
+    return max(float(np.hypot(m.pose.position.x - GOAL[0], m.pose.position.y - GOAL[1]))
+               for _, m in poses if t0 <= m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec <= t1)
+
+
+@pytest.fixture(scope="module")
+def storm(tmp_path_factory):
+    g = ProcessGraph(tmp_path_factory.mktemp("storm"),
+                     sim={"mode": "real_time", "use_sim_time": False, "duration": 0.0},
+                     ik={"use_sim_time": False}, controller={"use_sim_time": False, "mode": "real_time"})
+    listener = g.listener
+    try:
+        g.up()
+        g.spin_for(2.5)                       # the 0.5 s motion is over; settle
+        base0 = time.time_ns()
+        g.spin_for(1.5)
+        base1 = time.time_ns()
+        junk = [JointState(name=list(JOINT_NAMES), effort=[math.nan] * 6),
+                JointState(name=[f"junk{i}" for i in range(6)], effort=[1e6] * 6)]
+        sent = 0
+        start = time.monotonic()
+        start_ns = time.time_ns()
+        next_send = time.perf_counter()
+        while time.monotonic() - start < STORM_S:
+            now = time.perf_counter()
+            if now < next_send:
+                continue
+            next_send += 1.0 / RATE_HZ
+            msg = junk[sent % 2]
+            listener.effort.publish(msg)
+            sent += 1
+            if sent % 100 == 0:
+                for _ in range(10):
+                    g.executor.spin_once(timeout_sec=0.0)
+        end = time.monotonic()
+        end_ns = time.time_ns()
+        g.spin_for(1.0)                       # the last diagnostics and poses of the window
+        result = {"sent": sent, "junk_hz": sent / (end - start),
+                  "baseline": _window(listener.diagnostics, base0, base1),
+                  "during": _window(listener.diagnostics, start_ns, end_ns),
+                  "error_baseline": _pose_error(listener.poses, base0, base1),
+                  "error_during": _pose_error(listener.poses, start_ns, end_ns),
+                  "alive": {exe: p.poll() is None for exe, p in g.processes.items()}}
+        b, d = result["baseline"], result["during"]
+        print(f"\nstorm: {sent} junk commands at {result['junk_hz']:.0f} Hz for {end - start:.1f} s; "
+              f"sim step rate {b['rate_hz']:.0f} Hz before, {d['rate_hz']:.0f} Hz during; fresh command "
+              f"fraction {b['fresh']:.3f} before, {d['fresh']:.3f} during; {d['rejected']} rejected in the "
+              f"window; object error {result['error_baseline'] * 1e3:.2f} mm before, "
+              f"{result['error_during'] * 1e3:.2f} mm during")
+        return result
+    finally:
+        g.close()
+
+
+def test_storm_was_a_storm(storm):
+    assert storm["junk_hz"] > 3000.0   # the target is 10 kHz; a loaded machine gets less
+
+
+def test_simulator_keeps_its_1khz_step_under_the_storm(storm):
+    assert storm["during"]["rate_hz"] >= 800.0
+
+
+def test_simulator_rejects_the_junk_of_the_storm(storm):
+    # diagnostics cover most of the window; each junk message it saw is counted
+    assert storm["during"]["rejected"] >= 0.5 * storm["sent"] * storm["during"]["span_s"] / STORM_S
+
+
+def test_valid_controller_keeps_control_under_the_storm(storm):
+    assert storm["during"]["fresh"] >= 0.5
+    assert storm["error_during"] < storm["error_baseline"] + 0.005
+    assert storm["error_during"] < 0.02
+
+
+def test_no_node_dies_under_the_storm(storm):
+    assert all(storm["alive"].values()), storm["alive"]
