@@ -36,6 +36,11 @@ def in_memory():
                           duration=DURATION)
 
 
+def test_the_recorded_run_answered_every_state(recorded):
+    _, summary = recorded
+    assert summary["missed_commands"] == 0 and summary["rejected_commands"] == 0
+
+
 def test_every_message_of_the_recorded_run_decodes_with_rosbags(recorded):
     bag, _ = recorded
     counts = {}

@@ -237,13 +237,11 @@ def test_torque_after_the_restart_stays_within_the_effort_limit(faulted):
     assert np.abs(faulted["s"]["tau"]).max() <= 1000.0 + 1e-9
 
 
-@pytest.mark.xfail(strict=True, reason="known: after a mid-motion death the reference has moved on "
-                   "while the arms were braked; the restarted joint_space law (K_p 12000) answers the "
-                   "error with torques at the 1000 N m effort limit and an internal force ~15x the "
-                   "law's own. Needs a soft start or a re-plan from the current state (issue 6).")
 def test_torque_after_the_restart_has_no_spike_beyond_the_laws_own(faulted, normal):
     """Criterion: max |tau| over the first 50 ms after the restart <= 1.5 x the max |tau|
-    of the same law's normal run over its whole span."""
+    of the same law's normal run over its whole span.  The restarted controller finds
+    the arms braked far from the reference that moved on, and soft-starts
+    (coop_control.soft_start) instead of answering the error at full stiffness."""
     s = faulted["s"]
     own = np.abs(normal["tau"]).max()
     after = np.abs(window(s, "tau", faulted["resumed_at"], faulted["resumed_at"] + 0.05)).max()

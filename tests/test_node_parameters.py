@@ -37,7 +37,8 @@ NODES = {
            {"k_clik", "duration", "hold"}),
     "controller": (ControllerNode, "coop_controller", SHARED_PARAMETERS + CONTROLLER_PARAMETERS, {},
                    {"gains.kp", "gains.kd", "gains.k_object", "gains.kf", "gains.ki",
-                    "gains.force_integral_limit", "gains.squeeze", "control_law"}),
+                    "gains.force_integral_limit", "gains.squeeze", "control_law",
+                    "soft_start_threshold", "soft_start_time"}),
 }
 
 #: Parameters whose values may be zero or negative (positions, poses, the squeeze

@@ -57,3 +57,5 @@ coop_controller:
   ros__parameters:
     control_law: joint_space    # joint_space | object_space | any installed plug-in law
     mode: lock_step             # lock_step | real_time
+    soft_start_threshold: 0.02  # rad: a larger error when taking (back) control starts softly
+    soft_start_time: 0.5        # s

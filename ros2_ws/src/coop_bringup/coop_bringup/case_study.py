@@ -149,7 +149,7 @@ def run_in_processes(options: RunOptions) -> dict[str, Any]:
     user_file = options.params_file if options.params_file != default_parameter_file() else None
     commands = {
         "coop_ik": ["ik_node", {"use_sim_time": True, **options.ik}],
-        "coop_controller": ["controller_node", {"use_sim_time": True, **options.controller}],
+        "coop_controller": ["controller_node", dict(options.controller)],
         "coop_sim": ["sim_node", {"autostart": False, **options.sim}],
     }
     if options.record:

@@ -63,8 +63,9 @@ class InProcessGraph:
         self.nodes: list[Node] = []
         try:
             self.ik_node = self._add(IkNode, {"use_sim_time": True, **self.ik})
-            self.controller_node = (self._add(ControllerNode, {"use_sim_time": True,
-                                                                "control_law": self.law,
+            # the controller answers stamps and never reads its clock in lock-step: no
+            # use_sim_time, which would cost a /clock delivery every step
+            self.controller_node = (self._add(ControllerNode, {"control_law": self.law,
                                                                 **self.controller})
                                     if self.with_controller else None)
             self.extras = [self._track(factory(self.context)) for factory in self.extra_nodes]

@@ -31,11 +31,13 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
-from coop_model.parameters import CaseStudyParameters, ParameterError, require_choice
+from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
+                                   require_scalar)
 from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, declare_parameters,
                                     guard_parameter_updates, run_node)
 
 from .laws import ControlLaw, Measurement, Reference, available_laws, make_law
+from .soft_start import SoftStart
 
 __all__ = ["ControllerNode", "main"]
 
@@ -49,6 +51,10 @@ CONTROLLER_PARAMETERS = (
                   "string", read_only=False),
     ParameterSpec("mode", "lock_step: answer each joint state; real_time: 1 kHz wall timer",
                   "string", choices=MODES),
+    ParameterSpec("soft_start_threshold", "largest joint error [rad] taken without a soft start "
+                  "when the controller takes (back) control", read_only=False, minimum=0.0),
+    ParameterSpec("soft_start_time", "time over which a soft start's reference shift dies out [s]",
+                  read_only=False, minimum=1e-3, maximum=60.0),
 )
 
 
@@ -99,6 +105,9 @@ class ControllerNode(Node):
         super().__init__("coop_controller", **kwargs)
         self._values = declare_parameters(self, _shared_specs() + CONTROLLER_PARAMETERS, "coop_controller")
         self._mode = require_choice(self._values, "mode", MODES)
+        self._soft = SoftStart(require_scalar(self._values, "soft_start_time"),
+                               require_scalar(self._values, "soft_start_threshold", nonnegative=True))
+        self._last_command: np.ndarray | None = None
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)
         guard_parameter_updates(self, self._values, self._apply)
@@ -165,7 +174,10 @@ class ControllerNode(Node):
                 for j in (0, 1)]
 
     def _apply(self, candidate: Mapping[str, Any]) -> None:
+        duration = require_scalar(candidate, "soft_start_time")
+        threshold = require_scalar(candidate, "soft_start_threshold", nonnegative=True)
         law = self._build_law(candidate)
+        self._soft.duration, self._soft.threshold = duration, threshold
         law.reset()
         self._subscribe_wrenches(law)
         if law.name != self._law.name:
@@ -232,11 +244,18 @@ class ControllerNode(Node):
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self.rejected_states += 1
             return
-        result = law.compute(Measurement(q, qd, wrenches), plan.sample(stamp_ns))
+        reference = plan.sample(stamp_ns)
+        t = stamp_ns * 1e-9
+        if not self._in_control(state) and self._soft.engage(t, q, reference):
+            self.get_logger().warning(
+                f"taking control {np.max(np.abs(q - reference.q)):.3f} rad off the reference: "
+                f"soft start over {self._soft.duration} s")
+        result = law.compute(Measurement(q, qd, wrenches), self._soft.apply(t, reference))
         command = self._command
         command.header.stamp = state.header.stamp
         command.effort = result.torque.tolist()
         self._pub_effort.publish(command)
+        self._last_command = result.torque
         self._answered_ns = stamp_ns
         self.commands += 1
         if result.object_space_error is not None:
@@ -248,6 +267,13 @@ class ControllerNode(Node):
         if self.commands % 100 == 0:
             self._publish_diagnostics(state.header.stamp)
 
+    def _in_control(self, state: JointState) -> bool:
+        """Whether the torque the simulator applied before this state (its effort) is
+        our last command: false at start and after the simulator held or braked."""
+        if self._last_command is None or len(state.effort) != self._last_command.size:
+            return False
+        return bool(np.allclose(np.array(state.effort), self._last_command, rtol=1e-12, atol=1e-9))
+
     def _publish_diagnostics(self, stamp) -> None:
         timing = np.array(self._compute_us)
         values = {
@@ -257,6 +283,8 @@ class ControllerNode(Node):
             "law_switches": str(self.law_switches),
             "rejected_states": str(self.rejected_states),
             "reference": "received" if self._plan is not None else "waiting",
+            "soft_start": "active" if self._soft.active else "none",
+            "soft_starts": str(self._soft.engagements),
             "compute_us_p50": f"{np.percentile(timing, 50):.1f}",
             "compute_us_max": f"{timing.max():.1f}",
         }

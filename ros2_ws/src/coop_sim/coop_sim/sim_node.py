@@ -131,6 +131,11 @@ class SimNode(Node):
         except ValueError as exc:
             raise ParameterError(f"parameter 'initial.object_pose' with 'true_radius' "
                                  f"{config.true_radius}: {exc}") from None
+        # compile the kernels now (a first step, then the wrenches, on a scratch copy):
+        # a compile inside the lock-step loop would look like a missing command
+        scratch = ClosedChainSimulator.assembled(model, config.shared.initial_object_pose)
+        scratch.step(np.zeros(model.n_joints), config.shared.control_period)
+        scratch.outputs
         self._period_ns = int(round(config.shared.control_period * 1e9))
         self._step = 0
         self._gate = CommandGate(JOINT_NAMES)
@@ -329,7 +334,6 @@ class SimNode(Node):
         controller's trigger) after them, then ``clock``."""
         stamp_ns = self._state_stamp_ns()
         self._published_ns = stamp_ns
-        self._waiting_since = time.monotonic()
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         state = self._sim.state
         out = self._sim.outputs
@@ -366,6 +370,7 @@ class SimNode(Node):
             self._pub_markers.publish(scene_markers(self._sim.model, state, out, Time(sec=sec, nanosec=nanosec)))
         if self._finished or self._step % max(1, int(round(self._config.diagnostics_period / period))) == 0:
             self._publish_diagnostics(Time(sec=sec, nanosec=nanosec))
+        self._waiting_since = time.monotonic()  # the command's wait starts once all is out
 
     def _publish_diagnostics(self, stamp: Time) -> None:
         wall = max(time.monotonic() - self._wall_start, 1e-9)
