@@ -107,7 +107,9 @@ class ControllerNode(Node):
         self._mode = require_choice(self._values, "mode", MODES)
         self._soft = SoftStart(require_scalar(self._values, "soft_start_time"),
                                require_scalar(self._values, "soft_start_threshold", nonnegative=True))
-        self._last_command: np.ndarray | None = None
+        #: our latest commands: the simulator applies one of them when we are in control
+        #: (in real time not always the newest)
+        self._recent_commands: deque[np.ndarray] = deque(maxlen=20)
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)
         guard_parameter_updates(self, self._values, self._apply)
@@ -246,7 +248,7 @@ class ControllerNode(Node):
             return
         reference = plan.sample(stamp_ns)
         t = stamp_ns * 1e-9
-        if not self._in_control(state) and self._soft.engage(t, q, reference):
+        if not self._soft.active and not self._in_control(state) and self._soft.engage(t, q, reference):
             self.get_logger().warning(
                 f"taking control {np.max(np.abs(q - reference.q)):.3f} rad off the reference: "
                 f"soft start over {self._soft.duration} s")
@@ -255,7 +257,7 @@ class ControllerNode(Node):
         command.header.stamp = state.header.stamp
         command.effort = result.torque.tolist()
         self._pub_effort.publish(command)
-        self._last_command = result.torque
+        self._recent_commands.append(result.torque)
         self._answered_ns = stamp_ns
         self.commands += 1
         if result.object_space_error is not None:
@@ -269,10 +271,12 @@ class ControllerNode(Node):
 
     def _in_control(self, state: JointState) -> bool:
         """Whether the torque the simulator applied before this state (its effort) is
-        our last command: false at start and after the simulator held or braked."""
-        if self._last_command is None or len(state.effort) != self._last_command.size:
+        one of our recent commands: false at start and after the simulator held an old
+        command or braked."""
+        if len(state.effort) != len(JOINT_NAMES):
             return False
-        return bool(np.allclose(np.array(state.effort), self._last_command, rtol=1e-12, atol=1e-9))
+        applied = np.array(state.effort)
+        return any(np.max(np.abs(applied - command)) <= 1e-9 for command in reversed(self._recent_commands))
 
     def _publish_diagnostics(self, stamp) -> None:
         timing = np.array(self._compute_us)
