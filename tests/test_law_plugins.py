@@ -131,3 +131,20 @@ def test_bad_plugins_are_reported_and_skipped_without_stopping_the_others(instal
     assert "broken_import" not in laws and "not_a_law" not in laws
     assert laws["joint_space"] is JointSpaceLaw                      # the built-in wins
     assert "scaled_joint_space" in laws                              # the good plugin loads
+
+
+def test_running_controller_selects_the_plugin_law_live(installed, params):
+    """Through the ROS graph: control_law switched to the plug-in at t = 0.1 s gives the
+    same motion as the ROS-free loop with the same switch."""
+    from coop_bringup.graph import InProcessGraph
+
+    from helpers.ros_probe import probe_factory
+
+    probes = []
+    with InProcessGraph(law="joint_space", duration=0.2, ik={"hold": 0.0},
+                        extra_nodes=[probe_factory(probes)]) as graph:
+        graph.run(switches=[(0.1, "scaled_joint_space")])
+        assert graph.controller_node.law.name == "scaled_joint_space"
+        states = np.array([m.position for m in probes[0].joint_states])
+    run = run_case_study(params, "joint_space", duration=0.2, switch=(0.1, "scaled_joint_space"))
+    np.testing.assert_allclose(states, run.q, rtol=0, atol=1e-9)
