@@ -33,7 +33,7 @@ from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar)
-from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, declare_parameters,
+from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, Throttle, declare_parameters,
                                     guard_parameter_updates, run_node)
 
 from .laws import ControlLaw, Measurement, Reference, available_laws, make_law
@@ -110,6 +110,7 @@ class ControllerNode(Node):
         #: our latest commands: the simulator applies one of them when we are in control
         #: (in real time not always the newest)
         self._recent_commands: deque[np.ndarray] = deque(maxlen=20)
+        self._warn = Throttle(1.0)
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)
         guard_parameter_updates(self, self._values, self._apply)
@@ -205,8 +206,8 @@ class ControllerNode(Node):
     def _on_state(self, msg: JointState) -> None:
         if (list(msg.name) != list(JOINT_NAMES) or len(msg.position) != 6 or len(msg.velocity) != 6):
             self.rejected_states += 1
-            self.get_logger().warning("joint_states with unexpected names or sizes ignored",
-                                      throttle_duration_sec=1.0)
+            if self._warn.ready():
+                self.get_logger().warning("joint_states with unexpected names or sizes ignored")
             return
         self._state = msg
         if self._mode == "lock_step":

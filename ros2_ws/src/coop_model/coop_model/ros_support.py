@@ -23,6 +23,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -35,7 +36,7 @@ from rclpy.signals import SignalHandlerOptions
 from .parameters import ParameterError, default_parameter_file, load_parameter_file
 
 __all__ = ["ParameterSpec", "SHARED_PARAMETERS", "declare_parameters", "guard_parameter_updates",
-           "run_node", "make_executor", "spin_until"]
+           "run_node", "make_executor", "spin_until", "Throttle"]
 
 _TYPES = {
     "double": ParameterType.PARAMETER_DOUBLE,
@@ -156,6 +157,23 @@ def guard_parameter_updates(node: Node, values: dict[str, Any],
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
+
+
+class Throttle:
+    """At most one ``ready()`` per ``period`` wall seconds.  For log lines on hot paths:
+    rclpy's own ``throttle_duration_sec`` inspects the caller's source on every call
+    (about 0.2 ms here), which a storm of bad messages turns into the bottleneck."""
+
+    def __init__(self, period: float = 1.0) -> None:
+        self.period = float(period)
+        self._next = 0.0
+
+    def ready(self) -> bool:
+        now = time.monotonic()
+        if now < self._next:
+            return False
+        self._next = now + self.period
+        return True
 
 
 def make_executor(context=None):

@@ -42,7 +42,7 @@ from visualization_msgs.msg import MarkerArray
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar, require_vector)
-from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, declare_parameters,
+from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, Throttle, declare_parameters,
                                     guard_parameter_updates, run_node)
 
 from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, Fallback
@@ -139,6 +139,7 @@ class SimNode(Node):
         self._period_ns = int(round(config.shared.control_period * 1e9))
         self._step = 0
         self._gate = CommandGate(JOINT_NAMES)
+        self._warn = Throttle(1.0)
         self._fallback = Fallback(config.hold_timeout, config.brake_damping)
         self._estop = False
         self._saturated = np.zeros(model.n_joints, dtype=bool)
@@ -242,9 +243,8 @@ class SimNode(Node):
         try:
             torque = self._gate.check(msg.name, msg.effort, stamp_ns, oldest, newest)
         except CommandRejected as exc:
-            if exc.reason != "stale" or self._config.mode != "lock_step":
-                self.get_logger().warning(f"rejected effort command: {exc}",
-                                          throttle_duration_sec=1.0)
+            if (exc.reason != "stale" or self._config.mode != "lock_step") and self._warn.ready():
+                self.get_logger().warning(f"rejected effort command: {exc}")
             return
         self._fallback.accept(torque, self._sim.t)
         if self._config.mode == "lock_step":
