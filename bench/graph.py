@@ -3,6 +3,8 @@
 - ``rtf_in_process``: simulated s per wall s, every node in one process on the events
   executor (median of 3 runs of the 2 s case study, object-space law);
 - ``rtf_processes``: the same with one OS process per node (median of 2 runs);
+- ``rtf_in_process_recording``: in one process with the recorder taking every topic
+  (then every 1 kHz topic is filled and serialized; without subscribers they are not);
 - ``step_us``: the in-process graph's wall time per 1 ms step;
 - ``bare_roundtrip_us``: in the same run, a bare rclpy JointState ping-pong between two
   nodes on the same executor, spun the same way (spin_once loop): the floor for one
@@ -12,7 +14,9 @@
 from __future__ import annotations
 
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import rclpy
 from rclpy.context import Context
@@ -64,11 +68,15 @@ def run() -> dict:
     options = RunOptions("object_space", DURATION, None, None, None, None, None)
     in_process = [run_in_process(options) for _ in range(3)]
     processes = [run_in_processes(options) for _ in range(2)]
+    with tempfile.TemporaryDirectory() as tmp:
+        recording = run_in_process(RunOptions("object_space", DURATION, None, None, None, None,
+                                              Path(tmp) / "bag"))
     rtf = statistics.median(s["simulated_s"] / s["wall_s"] for s in in_process)
     rtf_processes = statistics.median(s["simulated_s"] / s["wall_s"] for s in processes)
     step_us = statistics.median(s["wall_s"] for s in in_process) / round(DURATION / 1e-3) * 1e6
     bare = bare_roundtrip_us()
     return {"rtf_in_process": round(rtf, 3), "rtf_processes": round(rtf_processes, 3),
+            "rtf_in_process_recording": round(recording["simulated_s"] / recording["wall_s"], 3),
             "step_us": round(step_us, 1), "bare_roundtrip_us": round(bare, 1),
             "step_vs_bare_roundtrip": round(step_us / bare, 2),
             "missed_commands": sum(s["missed_commands"] for s in in_process)}

@@ -261,7 +261,7 @@ class ControllerNode(Node):
         self._recent_commands.append(result.torque)
         self._answered_ns = stamp_ns
         self.commands += 1
-        if result.object_space_error is not None:
+        if result.object_space_error is not None and self._pub_error.get_subscription_count():
             error = self._error
             error.header.stamp = state.header.stamp
             error.vector.x, error.vector.y, error.vector.z = (float(v) for v in result.object_space_error)

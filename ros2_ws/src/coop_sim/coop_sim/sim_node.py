@@ -331,31 +331,36 @@ class SimNode(Node):
 
     def _publish_state(self) -> None:
         """Publish state k: the wrenches, pose and twist first, ``joint_states`` (the
-        controller's trigger) after them, then ``clock``."""
+        controller's trigger) after them, then ``clock``.  The 1 kHz topics nobody
+        subscribes to are not filled nor serialized (about 40 us each per step);
+        ``joint_states`` and ``clock`` always go out."""
         stamp_ns = self._state_stamp_ns()
         self._published_ns = stamp_ns
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         state = self._sim.state
         out = self._sim.outputs
-        for msg, wrench in ((self._msg_tips[0], out.tip_wrenches[0]), (self._msg_tips[1], out.tip_wrenches[1]),
-                            (self._msg_internal, out.internal_wrench)):
-            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
-            force, torque = msg.wrench.force, msg.wrench.torque
-            force.x, force.y, torque.z = float(wrench[0]), float(wrench[1]), float(wrench[2])
-        for publisher, msg in zip(self._pub_tips, self._msg_tips):
-            publisher.publish(msg)
-        self._pub_internal.publish(self._msg_internal)
-        pose = self._msg_pose
-        pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
-        x, y, phi = state.object_pose.tolist()
-        pose.pose.position.x, pose.pose.position.y = x, y
-        pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * phi), math.cos(0.5 * phi)
-        self._pub_pose.publish(pose)
-        twist = self._msg_twist
-        twist.header.stamp.sec, twist.header.stamp.nanosec = sec, nanosec
-        vx, vy, omega = state.object_twist.tolist()
-        twist.twist.linear.x, twist.twist.linear.y, twist.twist.angular.z = vx, vy, omega
-        self._pub_twist.publish(twist)
+        wrenches = ((self._pub_tips[0], self._msg_tips[0], out.tip_wrenches[0]),
+                    (self._pub_tips[1], self._msg_tips[1], out.tip_wrenches[1]),
+                    (self._pub_internal, self._msg_internal, out.internal_wrench))
+        for publisher, msg, wrench in wrenches:
+            if publisher.get_subscription_count():
+                msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+                force, torque = msg.wrench.force, msg.wrench.torque
+                force.x, force.y, torque.z = float(wrench[0]), float(wrench[1]), float(wrench[2])
+                publisher.publish(msg)
+        if self._pub_pose.get_subscription_count():
+            pose = self._msg_pose
+            pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
+            x, y, phi = state.object_pose.tolist()
+            pose.pose.position.x, pose.pose.position.y = x, y
+            pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * phi), math.cos(0.5 * phi)
+            self._pub_pose.publish(pose)
+        if self._pub_twist.get_subscription_count():
+            twist = self._msg_twist
+            twist.header.stamp.sec, twist.header.stamp.nanosec = sec, nanosec
+            vx, vy, omega = state.object_twist.tolist()
+            twist.twist.linear.x, twist.twist.linear.y, twist.twist.angular.z = vx, vy, omega
+            self._pub_twist.publish(twist)
         joints = self._msg_joints
         joints.header.stamp.sec, joints.header.stamp.nanosec = sec, nanosec
         joints.position = state.q.tolist()
