@@ -1,11 +1,12 @@
 """Real-time benchmark: one OS process per node, real-time mode, 10 s.
 
 The simulator steps on its 1 kHz wall-clock timer with the newest command; the
-controller computes on its own 1 kHz timer from the newest state.  Measured here, by
-a separate listener process (this one): the period between consecutive
-``effort_commands`` arrivals (p50, p99, max, in ms) and, from the simulator's last
-``diagnostics``, the fraction of steps that found a command newer than the last
-(``fresh_command_fraction``).  Peer: a bare rclpy 1 kHz timer in this process,
+controller answers each state as it arrives.  Measured here, by
+a separate listener process (this one), over 10 s once the controller has taken
+control: the period between consecutive ``effort_commands`` arrivals (p50, p99, max,
+in ms) and, from the simulator's ``diagnostics`` counters over the same window, the
+fraction of steps that found a command newer than the last
+(``fresh_command_fraction``) and the step rate.  Peer: a bare rclpy 1 kHz timer in this process,
 spun the same way, measured in the same run (``bare_timer_period_p99_ms``).
 """
 from __future__ import annotations
@@ -66,6 +67,7 @@ def run() -> dict:
     executor.add_node(listener)
     arrivals: list[float] = []
     diagnostics: dict[str, str] = {}
+    history: list[tuple[float, int, float, int]] = []   # (arrival, steps, fresh fraction, missed)
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     listener.create_subscription(JointState, "effort_commands",
                                  lambda m: arrivals.append(time.perf_counter()), reliable)
@@ -74,6 +76,9 @@ def run() -> dict:
         for status in msg.status:
             if status.name == "coop_sim":
                 diagnostics.update({kv.key: kv.value for kv in status.values})
+                history.append((time.perf_counter(), int(diagnostics["steps"]),
+                                float(diagnostics["fresh_command_fraction"]),
+                                int(diagnostics["missed_commands"])))
     listener.create_subscription(DiagnosticArray, "diagnostics", on_diagnostics, reliable)
     processes = [subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL) for c in commands]
@@ -89,10 +94,15 @@ def run() -> dict:
         future = start.call_async(Trigger.Request())
         while not future.done():
             executor.spin_once(timeout_sec=0.05)
+        settle = time.monotonic()
+        while time.monotonic() - settle < 1.0:     # the controller takes control
+            executor.spin_once(timeout_sec=0.05)
         began = time.monotonic()
+        window_start = time.perf_counter()
         arrivals.clear()
         while time.monotonic() - began < DURATION:
             executor.spin_once(timeout_sec=0.05)
+        window_end = time.perf_counter()
         measured = list(arrivals)
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
@@ -111,9 +121,12 @@ def run() -> dict:
     listener.destroy_node()
     rclpy.try_shutdown(context=context)
     out = {f"period_{k}": v for k, v in _percentiles(periods).items()}
+    inside = [h for h in history if window_start <= h[0] <= window_end]
+    (_, steps0, fresh0, missed0), (_, steps1, fresh1, missed1) = inside[0], inside[-1]
+    steps = steps1 - steps0
     out.update({"commands": len(measured),
-                "fresh_command_fraction": float(diagnostics.get("fresh_command_fraction", "nan")),
-                "sim_steps": int(diagnostics.get("steps", "0")),
-                "missed_commands": int(diagnostics.get("missed_commands", "0"))})
+                "fresh_command_fraction": round((fresh1 * steps1 - fresh0 * steps0) / steps, 6),
+                "sim_steps": steps, "sim_step_rate_hz": round(steps / (inside[-1][0] - inside[0][0]), 1),
+                "missed_commands": missed1 - missed0})
     out.update({f"bare_timer_period_{k}": v for k, v in _percentiles(bare).items()})
     return out

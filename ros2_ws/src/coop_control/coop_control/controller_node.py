@@ -11,8 +11,13 @@ and effort, stamped with the joint state it answers), ``controller/object_space_
   (``gains.kp``, ``gains.kd``, ``gains.k_object``...) too.  A change takes effect at the
   next control period, is logged and shows on ``diagnostics``; an invalid value is
   rejected with the reason and changes nothing.
-- ``mode`` ``lock_step``: answer every joint state as it arrives (the simulator waits
-  for it).  ``real_time``: a 1 kHz timer computes from the newest joint state.
+- Every joint state is answered as it arrives, in both modes.  ``mode`` ``lock_step``:
+  the simulator waits for the answer, and a law that uses wrist wrenches waits for the
+  wrenches of the same state.  ``real_time``: the simulator steps on its own 1 kHz
+  clock with the newest command; a wrench-law answers at once with the newest
+  wrenches it has.  (Answering on arrival keeps the command period locked to the
+  plant's sampling; on an independent 1 kHz timer the two clocks beat and 10-30 % of
+  the simulator's steps found no new command, measured here.)
 - The reference sample for a state stamped t is the plan's sample
   round((t - t0) / dt), held before the start and after the end.
 """
@@ -49,7 +54,8 @@ CONTROLLER_PARAMETERS = (
     ParameterSpec("control_law", "the control law: joint_space (10), object_space (14)-(15), "
                   "or any law installed in the coop_control.laws entry-point group",
                   "string", read_only=False),
-    ParameterSpec("mode", "lock_step: answer each joint state; real_time: 1 kHz wall timer",
+    ParameterSpec("mode", "lock_step: the simulator waits for each answer (wrench laws wait for "
+                  "the state's wrenches); real_time: the simulator steps on its own clock",
                   "string", choices=MODES),
     ParameterSpec("soft_start_threshold", "largest joint error [rad] taken without a soft start "
                   "when the controller takes (back) control", read_only=False, minimum=0.0),
@@ -136,9 +142,6 @@ class ControllerNode(Node):
         self._command = JointState(name=list(JOINT_NAMES))
         self._error = Vector3Stamped()
         self._error.header.frame_id = "world"
-        if self._mode == "real_time":
-            self.create_timer(CaseStudyParameters.from_parameters(self._values).control_period,
-                              self._real_time_tick)
         self.get_logger().info(f"{self._mode} controller, law {self._law.name}")
 
     # ----------------------------------------------------------------- parameters
@@ -200,8 +203,7 @@ class ControllerNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"joint_reference rejected: {exc}")
             return
-        if self._mode == "lock_step":
-            self._answer()
+        self._answer()
 
     def _on_state(self, msg: JointState) -> None:
         if (list(msg.name) != list(JOINT_NAMES) or len(msg.position) != 6 or len(msg.velocity) != 6):
@@ -210,16 +212,12 @@ class ControllerNode(Node):
                 self.get_logger().warning("joint_states with unexpected names or sizes ignored")
             return
         self._state = msg
-        if self._mode == "lock_step":
-            self._answer()
+        self._answer()
 
     def _on_wrench(self, index: int, msg: WrenchStamped) -> None:
         self._wrenches[index] = msg
         if self._mode == "lock_step" and self._law.uses_tip_wrenches:
             self._answer()
-
-    def _real_time_tick(self) -> None:
-        self._answer(repeat=True)
 
     # --------------------------------------------------------------------- control
     def _tip_wrenches(self, stamp_ns: int) -> np.ndarray | None:
@@ -228,14 +226,13 @@ class ControllerNode(Node):
             return None
         return np.array([[w.wrench.force.x, w.wrench.force.y, w.wrench.torque.z] for w in self._wrenches])
 
-    def _answer(self, repeat: bool = False) -> None:
-        """Compute and publish the command for the newest state, once per state in
-        lock-step; in real time, every tick."""
+    def _answer(self) -> None:
+        """Compute and publish the command for the newest state, once per state."""
         state, plan, law = self._state, self._plan, self._law
         if state is None or plan is None:
             return
         stamp_ns = _stamp_ns(state.header.stamp)
-        if stamp_ns == self._answered_ns and not repeat:
+        if stamp_ns == self._answered_ns:
             return
         wrenches = self._tip_wrenches(stamp_ns)
         if law.uses_tip_wrenches and wrenches is None:
