@@ -14,7 +14,7 @@ from rclpy.serialization import serialize_message
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from test_bag_helpers import COOP_BAG, ros_env
-from coop_bag import cdr
+from coop_model import cdr
 from coop_bag.analysis import analyze, metrics_from_series, nominal_model, object_error
 from coop_bag.series import RunSeries, series_from_bag
 from coop_bag.synthetic import SyntheticRun, write_synthetic_bag

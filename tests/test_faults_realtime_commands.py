@@ -18,7 +18,7 @@ from coop_sim.command_gate import REJECTION_REASONS
 from helpers.ros_probe import arrays, probe_factory, stamp_ns
 
 BAD = 123.0
-EXPECTED = {"joint_names": 2, "size": 1, "non_finite": 2, "stale": 1, "future": 1}
+EXPECTED = {"joint_names": 2, "size": 1, "non_finite": 2, "stale": 1, "future": 1, "malformed": 0}
 
 
 def _command(names, efforts, stamp: int) -> JointState:

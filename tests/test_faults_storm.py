@@ -91,10 +91,9 @@ def test_storm_was_a_storm(storm):
     assert storm["junk_hz"] > 3000.0   # the target is 10 kHz; a loaded machine gets less
 
 
-@pytest.mark.xfail(strict=False, reason="measured here: the step rate collapses (26 Hz during the "
-                   "storm vs ~300-1000 Hz before) on 2 cores: every junk message costs a Python callback "
-                   "in the simulator and its events executor serves subscriptions before the 1 kHz timer; "
-                   "no rate limiting or QoS depth guard yet (issue 6)")
+@pytest.mark.xfail(strict=False, reason="known (issue 6): the step rate collapses under the storm on 2 cores; "
+                   "commands are checked from raw CDR bytes (no message objects), but every junk message still "
+                   "costs the events executor ~100-200 us and its queue never empties, so the 1 kHz timer starves")
 def test_simulator_keeps_its_1khz_step_under_the_storm(storm):
     print(f"\nstep rate during the storm: {storm['during']['rate_hz']:.0f} Hz")
     assert storm["during"]["rate_hz"] >= 800.0

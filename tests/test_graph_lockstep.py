@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from rclpy.serialization import serialize_message
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -314,6 +315,8 @@ def malformed():
         }
         for msg in bad.values():
             probe.effort_publisher.publish(msg)
+        # bytes that are no JointState at all: a truncated serialisation
+        probe.effort_publisher.publish(serialize_message(_command(JOINT_NAMES, [BAD] * 6, now))[:40])
         answer(2)
         g.spin_until(lambda: g.sim_node.finished and any(
             d.get("finished") == "true" for d in probe.diagnostics.get("coop_sim", [])),
@@ -325,7 +328,8 @@ def malformed():
         g.close()
 
 
-EXPECTED_REJECTIONS = {"joint_names": 2, "size": 1, "non_finite": 1, "stale": 1, "future": 1}
+EXPECTED_REJECTIONS = {"joint_names": 2, "size": 1, "non_finite": 1, "stale": 1, "future": 1,
+                       "malformed": 1}
 
 
 @pytest.mark.parametrize("reason", REJECTION_REASONS)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cdr
+from coop_model import cdr
 from .errors import BagError
 from .reader import BagFile, open_bag
 

@@ -20,7 +20,7 @@ import numpy as np
 __all__ = ["CommandRejected", "CommandGate", "Fallback", "REJECTION_REASONS"]
 
 #: Reasons a command is rejected, as counted and reported on ``diagnostics``.
-REJECTION_REASONS = ("joint_names", "size", "non_finite", "stale", "future")
+REJECTION_REASONS = ("joint_names", "size", "non_finite", "stale", "future", "malformed")
 
 
 class CommandRejected(ValueError):

@@ -24,6 +24,7 @@ Service ``~/emergency_stop`` (std_srvs/Trigger) brakes the arms until
 from __future__ import annotations
 
 import math
+import struct
 import time
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -39,6 +40,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar, require_vector)
@@ -165,7 +167,10 @@ class SimNode(Node):
         self._pub_clock = self.create_publisher(Clock, "clock", reliable)
         self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
         self._pub_markers = self.create_publisher(MarkerArray, "scene/markers", reliable)
-        self.create_subscription(JointState, "effort_commands", self._on_command, reliable)
+        # raw CDR: a command is checked from its bytes (a few us) before any message
+        # object is built (rclpy's deserialisation costs ~70 us), so that a storm of
+        # bad commands cannot starve the stepping
+        self.create_subscription(JointState, "effort_commands", self._on_command, reliable, raw=True)
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self.create_service(Trigger, "~/release", self._on_release)
         self.create_service(Trigger, "~/start", self._on_start)
@@ -230,10 +235,14 @@ class SimNode(Node):
             return self._now_ns()
         return self.get_clock().now().nanoseconds
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes, info: Any = None) -> None:
         if not self._running or self._finished:
             return
-        stamp_ns = _stamp_ns(msg.header.stamp)
+        try:
+            stamp_ns, names, _, _, efforts = cdr.joint_state(data)
+        except (ValueError, IndexError, UnicodeDecodeError, struct.error):
+            self._gate.rejected["malformed"] += 1
+            return
         if stamp_ns == self._last_applied_ns:
             return  # the same answer again (real time: the controller ran twice on one state)
         if self._config.mode == "lock_step":
@@ -241,7 +250,7 @@ class SimNode(Node):
         else:
             oldest, newest = self._last_applied_ns + 1, self._published_ns
         try:
-            torque = self._gate.check(msg.name, msg.effort, stamp_ns, oldest, newest)
+            torque = self._gate.check(names, efforts, stamp_ns, oldest, newest)
         except CommandRejected as exc:
             if (exc.reason != "stale" or self._config.mode != "lock_step") and self._warn.ready():
                 self.get_logger().warning(f"rejected effort command: {exc}")

@@ -1,4 +1,5 @@
-"""Fast decoders for the CDR (XCDR1, plain) messages the analysis needs.
+"""Fast decoders for the CDR (XCDR1, plain) messages the bag analysis and the
+simulator's command gate read (ROS-free: struct and numpy only).
 
 Each returns plain numbers (no message objects): about 1-2 us per message instead of
 rclpy's or rosbags' generic deserialisers.  Alignment is relative to the end of the
