@@ -223,7 +223,6 @@ def test_braking_fallback_does_not_squeeze_the_object_beyond_a_transient(faulted
 
 
 def test_new_controller_gets_the_reference_and_lock_step_answers_resume(faulted):
-    s = faulted["s"]
     assert faulted["resumed_at"] - RESTART < 0.05
     assert faulted["new_commands"] >= round((END - faulted["resumed_at"]) * 1e3) - 1
     diagnostics = faulted["probe"].last_diagnostics("coop_sim")

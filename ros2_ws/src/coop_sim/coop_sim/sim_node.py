@@ -110,14 +110,6 @@ class SimConfig:
                    diagnostics_period=require_scalar(values, "diagnostics_period"))
 
 
-def _stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def _stamp_ns(stamp: Time) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 class SimNode(Node):
     """The simulator node (see the module docstring)."""
 

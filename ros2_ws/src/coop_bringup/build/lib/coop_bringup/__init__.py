@@ -1,1 +1,0 @@
-"""Shared parameter file and the case_study runner that starts the graph."""

@@ -1,1 +1,0 @@
-"""Joint-space and object-space control laws; controller_node."""

@@ -1,1 +1,0 @@
-"""Closed-loop inverse kinematics on absolute and relative variables; ik_node."""

@@ -1,1 +1,0 @@
-"""Closed-chain dynamics of two arms grasping a disk; sim_node."""
