@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -81,13 +81,14 @@ class Fallback:
         self.last_command_time = t
         self.braking = False
 
-    def torque(self, t: float, qd: np.ndarray, gravity_torque: np.ndarray,
+    def torque(self, t: float, qd: np.ndarray, gravity_torque: Callable[[], np.ndarray],
                force_brake: bool = False) -> np.ndarray:
-        """The torque to apply at time t without a fresh command (counts a miss)."""
+        """The torque to apply at time t without a fresh command (counts a miss);
+        ``gravity_torque()`` is only evaluated when braking."""
         self.missed += 1
         hold = (self.last_command is not None and not force_brake
                 and t - self.last_command_time <= self.hold_timeout)
         self.braking = not hold
         if hold:
             return self.last_command
-        return gravity_torque - self.brake_damping * qd
+        return gravity_torque() - self.brake_damping * qd

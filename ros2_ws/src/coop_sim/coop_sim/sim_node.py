@@ -269,18 +269,16 @@ class SimNode(Node):
         else:
             self._advance(self._fallback_torque(), fresh=False)
 
-    def _fallback_torque(self) -> np.ndarray:
+    def _fallback_torque(self, force_brake: bool = False) -> np.ndarray:
         state = self._sim.state
-        return self._fallback.torque(self._sim.t, state.qd, self._sim.model.gravity_compensation(state.q),
-                                     force_brake=self._estop)
+        return self._fallback.torque(self._sim.t, state.qd,
+                                     lambda: self._sim.model.gravity_compensation(state.q),
+                                     force_brake=force_brake or self._estop)
 
     def _advance(self, torque: np.ndarray, fresh: bool) -> None:
         """Apply ``torque`` (limited) for one period, step, publish the new state."""
         if self._estop and fresh:
-            state = self._sim.state
-            torque = self._fallback.torque(self._sim.t, state.qd,
-                                           self._sim.model.gravity_compensation(state.q),
-                                           force_brake=True)
+            torque = self._fallback_torque(force_brake=True)
             self._fallback.missed -= 1  # braking on demand is not a missed command
         limit = self._config.effort_limit
         self._saturated = np.abs(torque) > limit
