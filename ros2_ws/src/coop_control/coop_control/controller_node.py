@@ -28,7 +28,7 @@ from collections import deque
 from typing import Any, Mapping
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -39,7 +39,7 @@ from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar)
 from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, Throttle, declare_parameters,
-                                    guard_parameter_updates, run_node)
+                                    diagnostic_array, guard_parameter_updates, run_node)
 
 from .laws import ControlLaw, Measurement, Reference, available_laws, make_law
 from .soft_start import SoftStart
@@ -290,12 +290,8 @@ class ControllerNode(Node):
             "compute_us_p50": f"{np.percentile(timing, 50):.1f}",
             "compute_us_max": f"{timing.max():.1f}",
         }
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="coop_controller",
-                                  message=f"law {self._law.name}", hardware_id="controller",
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = stamp
-        self._pub_diag.publish(msg)
+        self._pub_diag.publish(diagnostic_array(stamp, "coop_controller", DiagnosticStatus.OK,
+                                                f"law {self._law.name}", "controller", values))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -36,7 +36,7 @@ from rclpy.signals import SignalHandlerOptions
 from .parameters import ParameterError, default_parameter_file, load_parameter_file
 
 __all__ = ["ParameterSpec", "SHARED_PARAMETERS", "declare_parameters", "guard_parameter_updates",
-           "run_node", "make_executor", "spin_until", "Throttle"]
+           "run_node", "make_executor", "spin_until", "Throttle", "diagnostic_array"]
 
 _TYPES = {
     "double": ParameterType.PARAMETER_DOUBLE,
@@ -157,6 +157,17 @@ def guard_parameter_updates(node: Node, values: dict[str, Any],
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
+
+
+def diagnostic_array(stamp, name: str, level: int, message: str, hardware_id: str,
+                     values: Mapping[str, str]):
+    """A diagnostic_msgs/DiagnosticArray holding one status with ``values`` as KeyValues."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                              values=[KeyValue(key=k, value=v) for k, v in values.items()])
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = stamp
+    return array
 
 
 class Throttle:

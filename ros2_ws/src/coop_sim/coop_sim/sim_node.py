@@ -31,7 +31,7 @@ from typing import Any, Mapping
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -45,7 +45,7 @@ from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar, require_vector)
 from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, Throttle, declare_parameters,
-                                    guard_parameter_updates, run_node)
+                                    diagnostic_array, guard_parameter_updates, run_node)
 
 from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, Fallback
 from .scene import scene_markers
@@ -405,11 +405,7 @@ class SimNode(Node):
             level, message = DiagnosticStatus.WARN, "missed, rejected or saturated commands"
         if self._finished:
             message = "finished; " + message
-        status = DiagnosticStatus(level=level, name="coop_sim", message=message, hardware_id="simulation",
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = stamp
-        self._pub_diag.publish(array)
+        self._pub_diag.publish(diagnostic_array(stamp, "coop_sim", level, message, "simulation", values))
 
 
 def main(args: list[str] | None = None) -> int:
