@@ -1,18 +1,25 @@
 """Real-time benchmark: one OS process per node, real-time mode, 10 s.
 
 The simulator steps on its 1 kHz wall-clock timer with the newest command; the
-controller answers each state as it arrives.  Measured here, by
-a separate listener process (this one), over 10 s once the controller has taken
-control: the period between consecutive ``effort_commands`` arrivals (p50, p99, max,
-in ms) and, from the simulator's ``diagnostics`` counters over the same window, the
-fraction of steps that found a command newer than the last
-(``fresh_command_fraction``) and the step rate.  Peer: a bare rclpy 1 kHz timer in this process,
-spun the same way, measured in the same run (``bare_timer_period_p99_ms``).
+controller answers each state as it arrives.  Measured here, by a separate listener
+process (this one), over 10 s once the controller has taken control: the period
+between consecutive ``effort_commands`` arrivals (p50, p99, max, in ms) and, from the
+simulator's ``diagnostics`` counters over the same window, the fraction of steps that
+found a command newer than the last (``fresh_command_fraction``), the step rate, the
+command round trip (state sent to command received) and the simulator's time per
+tick (p50, p99 over its last 1000).
+
+Peers, measured in the same run: a bare rclpy 1 kHz timer in this process, spun the
+same way (``bare_timer_period_*``), and bench/bare_peer.py: the same contract as
+simulator + controller between two bare rclpy processes doing no work
+(``bare_fresh_fraction``, ``bare_round_trip_us_*``); ``fresh_vs_bare`` is ours over
+that.
 """
 from __future__ import annotations
 
-import subprocess
+import json
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -69,8 +76,8 @@ def run() -> dict:
     diagnostics: dict[str, str] = {}
     history: list[tuple[float, int, float, int]] = []   # (arrival, steps, fresh fraction, missed)
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    listener.create_subscription(JointState, "effort_commands",
-                                 lambda m: arrivals.append(time.perf_counter()), reliable)
+    listener.create_subscription(JointState, "effort_commands",             # raw: cheap to listen
+                                 lambda _: arrivals.append(time.perf_counter()), reliable, raw=True)
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -128,5 +135,27 @@ def run() -> dict:
                 "fresh_command_fraction": round((fresh1 * steps1 - fresh0 * steps0) / steps, 6),
                 "sim_steps": steps, "sim_step_rate_hz": round(steps / (inside[-1][0] - inside[0][0]), 1),
                 "missed_commands": missed1 - missed0})
+    out.update({key: float(diagnostics[key]) for key in ("command_round_trip_us_p50", "command_round_trip_us_p99",
+                                                         "tick_us_p50", "tick_us_p99")})
     out.update({f"bare_timer_period_{k}": v for k, v in _percentiles(bare).items()})
+    out.update(_bare_peer())
+    out["fresh_vs_bare"] = round(out["fresh_command_fraction"] / out["bare_fresh_fraction"], 4)
     return out
+
+
+def _bare_peer() -> dict:
+    """bench/bare_peer.py as two processes for DURATION (+ 1 s of warm-up)."""
+    script = str(Path(__file__).with_name("bare_peer.py"))
+    seconds = str(DURATION + 1.0)
+    echo = subprocess.Popen([sys.executable, script, "echo", str(DURATION + 3.0)],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        ping = subprocess.run([sys.executable, script, "ping", seconds], stdin=subprocess.DEVNULL,
+                              capture_output=True, text=True, timeout=DURATION + 60, check=True)
+    finally:
+        try:
+            echo.wait(timeout=30)           # it stops on its own after DURATION + 3 s
+        except subprocess.TimeoutExpired:
+            echo.kill()
+    return json.loads(ping.stdout.strip().splitlines()[-1])

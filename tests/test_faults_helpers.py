@@ -12,7 +12,6 @@ from typing import Any, Callable
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -54,17 +53,14 @@ def stop(processes: list[subprocess.Popen]) -> None:
 
 
 class Listener(Node):
-    """The test's node: the simulator's diagnostics (with level and wall receive time),
-    the object pose, an effort publisher and the simulator's Trigger services."""
+    """The test's node: the simulator's diagnostics (with level and wall receive time;
+    they carry the object pose, so that the test does not load the simulator with a
+    1 kHz subscriber), an effort publisher and the simulator's Trigger services."""
 
     def __init__(self, context) -> None:
         super().__init__("fault_listener", context=context)
         self.diagnostics: list[tuple[float, int, int, dict[str, str]]] = []  # (wall, stamp ns, level, values)
-        self.poses: list[tuple[float, PoseStamped]] = []
         self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, RELIABLE)
-        self.create_subscription(PoseStamped, "object/pose",
-                                 lambda m: self.poses.append((time.monotonic(), m)),
-                                 QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
         self.effort = self.create_publisher(JointState, "effort_commands", RELIABLE)
         self.triggers = {name: self.create_client(Trigger, f"/coop_sim/{name}")
                          for name in ("start", "emergency_stop", "release")}

@@ -2,8 +2,10 @@
 controller as OS processes (mode real_time, use_sim_time false); the test process
 publishes malformed effort commands (NaN efforts, wrong names) on ``effort_commands``
 at ~10 kHz for 3 s.  The simulator keeps its 1 kHz step (measured from its own
-diagnostics ``steps`` over the window; asserted >= 0.8 kHz on a loaded 2-core
-machine), rejects the junk, and the valid controller keeps the object near its goal."""
+diagnostics ``steps`` over the window: 996-999 Hz here; asserted >= 0.9 kHz for a
+loaded 2-core machine), rejects all the junk, and the valid controller keeps the
+object near its goal.  The simulator reads commands at its tick, not through the
+executor (coop_sim.sim_node), and checks them from their bytes (command_gate)."""
 from __future__ import annotations
 
 import math
@@ -11,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from coop_model.cooperative import JOINT_NAMES
@@ -30,12 +33,15 @@ def _window(diagnostics, t0: float, t1: float) -> dict:
     fresh = float(b["fresh_command_fraction"]) * int(b["steps"]) - float(a["fresh_command_fraction"]) * int(a["steps"])
     rejected = sum(int(b[f"rejected_{r}"]) - int(a[f"rejected_{r}"]) for r in ("joint_names", "non_finite"))
     return {"rate_hz": steps / ((s1 - s0) * 1e-9), "fresh": fresh / steps, "steps": steps,
+            "tick_us": (b.get("tick_us_p50"), b.get("tick_us_p99")),
             "rejected": rejected, "span_s": (s1 - s0) * 1e-9}
 
 
-def _pose_error(poses, t0: float, t1: float) -> float:
-    return max(float(np.hypot(m.pose.position.x - GOAL[0], m.pose.position.y - GOAL[1]))
-               for _, m in poses if t0 <= m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec <= t1)
+def _pose_error(diagnostics, t0: float, t1: float) -> float:
+    """Largest object position error in [t0, t1] from the simulator's diagnostics
+    (``object_pose``, every 100 steps)."""
+    poses = [np.array(d[3]["object_pose"].split(), dtype=float) for d in diagnostics if t0 <= d[1] <= t1]
+    return max(float(np.hypot(*(pose[:2] - GOAL))) for pose in poses)
 
 
 @pytest.fixture(scope="module")
@@ -50,38 +56,38 @@ def storm(tmp_path_factory):
         base0 = time.time_ns()
         g.spin_for(1.5)
         base1 = time.time_ns()
-        junk = [JointState(name=list(JOINT_NAMES), effort=[math.nan] * 6),
-                JointState(name=[f"junk{i}" for i in range(6)], effort=[1e6] * 6)]
+        junk = [serialize_message(JointState(name=list(JOINT_NAMES), effort=[math.nan] * 6)),
+                serialize_message(JointState(name=[f"junk{i}" for i in range(6)], effort=[1e6] * 6))]
         sent = 0
         start = time.monotonic()
         start_ns = time.time_ns()
-        next_send = time.perf_counter()
+        slot = time.perf_counter()
         while time.monotonic() - start < STORM_S:
-            now = time.perf_counter()
-            if now < next_send:
-                continue
-            next_send += 1.0 / RATE_HZ
-            msg = junk[sent % 2]
-            listener.effort.publish(msg)
-            sent += 1
-            if sent % 100 == 0:
-                for _ in range(10):
-                    g.executor.spin_once(timeout_sec=0.0)
+            # 10 per 1 ms slot, sleeping in between: a flood at RATE_HZ that leaves the
+            # simulator's machine the CPU a busy-waiting sender would take
+            due = int((time.perf_counter() - slot) * RATE_HZ) - sent
+            for _ in range(max(0, min(due, 50))):
+                listener.effort.publish(junk[sent % 2])
+                sent += 1
+            if sent % 100 < 10:
+                g.executor.spin_once(timeout_sec=0.0)
+            time.sleep(0.0005)
         end = time.monotonic()
         end_ns = time.time_ns()
-        g.spin_for(1.0)                       # the last diagnostics and poses of the window
+        g.spin_for(1.0)                       # the last diagnostics of the window
         result = {"sent": sent, "junk_hz": sent / (end - start),
                   "baseline": _window(listener.diagnostics, base0, base1),
                   "during": _window(listener.diagnostics, start_ns, end_ns),
-                  "error_baseline": _pose_error(listener.poses, base0, base1),
-                  "error_during": _pose_error(listener.poses, start_ns, end_ns),
+                  "error_baseline": _pose_error(listener.diagnostics, base0, base1),
+                  "error_during": _pose_error(listener.diagnostics, start_ns, end_ns),
                   "alive": {exe: p.poll() is None for exe, p in g.processes.items()}}
         b, d = result["baseline"], result["during"]
         print(f"\nstorm: {sent} junk commands at {result['junk_hz']:.0f} Hz for {end - start:.1f} s; "
               f"sim step rate {b['rate_hz']:.0f} Hz before, {d['rate_hz']:.0f} Hz during; fresh command "
               f"fraction {b['fresh']:.3f} before, {d['fresh']:.3f} during; {d['rejected']} rejected in the "
               f"window; object error {result['error_baseline'] * 1e3:.2f} mm before, "
-              f"{result['error_during'] * 1e3:.2f} mm during")
+              f"{result['error_during'] * 1e3:.2f} mm during; tick p50/p99 {b['tick_us']} us before, "
+              f"{d['tick_us']} us during")
         return result
     finally:
         g.close()
@@ -91,19 +97,17 @@ def test_storm_was_a_storm(storm):
     assert storm["junk_hz"] > 3000.0   # the target is 10 kHz; a loaded machine gets less
 
 
-@pytest.mark.xfail(strict=False, reason="known (issue 6): the step rate collapses under the storm on 2 cores; "
-                   "commands are checked from raw CDR bytes (no message objects), but every junk message still "
-                   "costs the events executor ~100-200 us and its queue never empties, so the 1 kHz timer starves")
 def test_simulator_keeps_its_1khz_step_under_the_storm(storm):
     print(f"\nstep rate during the storm: {storm['during']['rate_hz']:.0f} Hz")
-    assert storm["during"]["rate_hz"] >= 800.0
+    assert storm["during"]["rate_hz"] >= 900.0
 
 
 def test_simulator_rejects_the_junk_of_the_storm(storm):
-    """Junk the simulator takes is counted as rejected (what its depth-100 queue drops never
-    reaches the gate); none of it is applied (the controller keeps control, below)."""
+    """Every junk message is counted as rejected (at 10 kHz the simulator's 50-deep
+    command queue drops none between two ticks); none is applied (the controller keeps
+    control, below)."""
     print(f"\n{storm['during']['rejected']} junk commands rejected of {storm['sent']} sent")
-    assert storm["during"]["rejected"] >= 1000
+    assert storm["during"]["rejected"] >= 0.95 * storm["sent"]
 
 
 def test_valid_controller_keeps_control_under_the_storm(storm):

@@ -20,14 +20,18 @@ and effort, stamped with the joint state it answers), ``controller/object_space_
   the simulator's steps found no new command, measured here.)
 - The reference sample for a state stamped t is the plan's sample
   round((t - t0) / dt), held before the start and after the end.
+- ``joint_states`` is read and ``effort_commands`` written as CDR bytes
+  (:class:`coop_model.cdr.JointStateCodec`): the 1 kHz path builds no message objects.
 """
 from __future__ import annotations
 
+import struct
 import time
 from collections import deque
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
@@ -35,6 +39,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
+from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar)
@@ -72,6 +77,20 @@ def _shared_specs() -> tuple[ParameterSpec, ...]:
 
 def _stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _time(stamp_ns: int) -> Time:
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+class _State(NamedTuple):
+    """A received joint state (decoded from its CDR bytes: ~3 us instead of ~35 us)."""
+
+    stamp_ns: int
+    q: np.ndarray
+    qd: np.ndarray
+    effort: np.ndarray      # the torque the simulator applied before this state
 
 
 class _Plan:
@@ -113,33 +132,33 @@ class ControllerNode(Node):
         self._mode = require_choice(self._values, "mode", MODES)
         self._soft = SoftStart(require_scalar(self._values, "soft_start_time"),
                                require_scalar(self._values, "soft_start_threshold", nonnegative=True))
-        #: our latest commands: the simulator applies one of them when we are in control
-        #: (in real time not always the newest)
-        self._recent_commands: deque[np.ndarray] = deque(maxlen=20)
+        #: our latest commands (a ring of rows): the simulator applies one of them when
+        #: we are in control (in real time not always the newest)
+        self._recent_commands = np.full((20, len(JOINT_NAMES)), np.nan)
         self._warn = Throttle(1.0)
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)
         guard_parameter_updates(self, self._values, self._apply)
         self._plan: _Plan | None = None
-        self._state: JointState | None = None
+        self._state: _State | None = None
         self._wrenches: list[WrenchStamped | None] = [None, None]
         self._answered_ns = -1
         self.commands = 0
         self.law_switches = 0
         self.rejected_states = 0
         self._compute_us: deque[float] = deque(maxlen=1000)
+        self._codec = cdr.JointStateCodec(JOINT_NAMES)    # joint_states in, effort_commands out
 
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._pub_effort = self.create_publisher(JointState, "effort_commands", reliable)
         self._pub_error = self.create_publisher(Vector3Stamped, "controller/object_space_error", reliable)
         self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
-        self.create_subscription(JointState, "joint_states", self._on_state, reliable)
+        self.create_subscription(JointState, "joint_states", self._on_state, reliable, raw=True)
         self.create_subscription(JointTrajectoryMsg, "joint_reference", self._on_reference, QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._reliable = reliable
         self._wrench_subscriptions: list = []
         self._subscribe_wrenches(self._law)
-        self._command = JointState(name=list(JOINT_NAMES))
         self._error = Vector3Stamped()
         self._error.header.frame_id = "world"
         self.get_logger().info(f"{self._mode} controller, law {self._law.name}")
@@ -205,13 +224,20 @@ class ControllerNode(Node):
             return
         self._answer()
 
-    def _on_state(self, msg: JointState) -> None:
-        if (list(msg.name) != list(JOINT_NAMES) or len(msg.position) != 6 or len(msg.velocity) != 6):
+    def _on_state(self, data: bytes) -> None:
+        n = len(JOINT_NAMES)
+        try:
+            stamp_ns, names, q, qd, effort = self._codec.decode(data)
+        except (ValueError, IndexError, UnicodeDecodeError, struct.error):
+            names, q, qd = [], (), ()
+        if tuple(names) != JOINT_NAMES or len(q) != n or len(qd) != n:
             self.rejected_states += 1
             if self._warn.ready():
                 self.get_logger().warning("joint_states with unexpected names or sizes ignored")
             return
-        self._state = msg
+        # native, writable copies: the law's kernels are compiled for those
+        self._state = _State(stamp_ns, np.array(q, dtype=float), np.array(qd, dtype=float),
+                             np.array(effort, dtype=float))
         self._answer()
 
     def _on_wrench(self, index: int, msg: WrenchStamped) -> None:
@@ -231,7 +257,7 @@ class ControllerNode(Node):
         state, plan, law = self._state, self._plan, self._law
         if state is None or plan is None:
             return
-        stamp_ns = _stamp_ns(state.header.stamp)
+        stamp_ns = state.stamp_ns
         if stamp_ns == self._answered_ns:
             return
         wrenches = self._tip_wrenches(stamp_ns)
@@ -239,8 +265,7 @@ class ControllerNode(Node):
             if self._mode == "lock_step":
                 return  # wait for the wrenches of this state
         started = time.perf_counter()
-        q = np.array(state.position)
-        qd = np.array(state.velocity)
+        q, qd = state.q, state.qd
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self.rejected_states += 1
             return
@@ -251,30 +276,26 @@ class ControllerNode(Node):
                 f"taking control {np.max(np.abs(q - reference.q)):.3f} rad off the reference: "
                 f"soft start over {self._soft.duration} s")
         result = law.compute(Measurement(q, qd, wrenches), self._soft.apply(t, reference))
-        command = self._command
-        command.header.stamp = state.header.stamp
-        command.effort = result.torque.tolist()
-        self._pub_effort.publish(command)
-        self._recent_commands.append(result.torque)
+        self._pub_effort.publish(self._codec.encode(stamp_ns, effort=result.torque))
+        self._recent_commands[self.commands % len(self._recent_commands)] = result.torque
         self._answered_ns = stamp_ns
         self.commands += 1
         if result.object_space_error is not None and self._pub_error.get_subscription_count():
             error = self._error
-            error.header.stamp = state.header.stamp
+            error.header.stamp = _time(stamp_ns)
             error.vector.x, error.vector.y, error.vector.z = (float(v) for v in result.object_space_error)
             self._pub_error.publish(error)
         self._compute_us.append((time.perf_counter() - started) * 1e6)
         if self.commands % 100 == 0:
-            self._publish_diagnostics(state.header.stamp)
+            self._publish_diagnostics(_time(stamp_ns))
 
-    def _in_control(self, state: JointState) -> bool:
+    def _in_control(self, state: _State) -> bool:
         """Whether the torque the simulator applied before this state (its effort) is
         one of our recent commands: false at start and after the simulator held an old
         command or braked."""
-        if len(state.effort) != len(JOINT_NAMES):
+        if state.effort.shape != (len(JOINT_NAMES),):
             return False
-        applied = np.array(state.effort)
-        return any(np.max(np.abs(applied - command)) <= 1e-9 for command in reversed(self._recent_commands))
+        return bool((np.abs(self._recent_commands - state.effort).max(axis=1) <= 1e-9).any())
 
     def _publish_diagnostics(self, stamp) -> None:
         timing = np.array(self._compute_us)

@@ -1,19 +1,24 @@
 """Fast decoders for the CDR (XCDR1, plain) messages the bag analysis and the
-simulator's command gate read (ROS-free: struct and numpy only).
+nodes read, and a fast codec for the JointState messages the nodes exchange at 1 kHz
+(ROS-free: struct and numpy only).
 
-Each returns plain numbers (no message objects): about 1-2 us per message instead of
-rclpy's or rosbags' generic deserialisers.  Alignment is relative to the end of the
+Each decoder returns plain numbers (no message objects): a few us per message
+instead of rclpy's or rosbags' generic deserialisers (~35 us for a JointState);
+:class:`JointStateCodec` writes the bytes rclpy's ``publish`` takes as they are
+(~7 us instead of ~20 us to fill a message and serialise it) and reads its own
+layout by comparing bytes.  Alignment is relative to the end of the
 4-byte encapsulation header; byte order comes from that header.  Every decoder is
 cross-checked against rclpy's ``deserialize_message`` in the tests.
 """
 from __future__ import annotations
 
 import struct
+from typing import Sequence
 
 import numpy as np
 
 __all__ = ["stamp_ns", "pose_stamped", "wrench_stamped", "vector3_stamped", "joint_state",
-           "joint_trajectory", "clock_ns"]
+           "joint_trajectory", "clock_ns", "JointStateCodec"]
 
 _ORDER = {0: ">", 1: "<", 2: ">", 3: "<"}
 _LE = {"I": struct.Struct("<I"), "iI": struct.Struct("<iI"), "7d": struct.Struct("<7d"),
@@ -150,3 +155,84 @@ def joint_trajectory(data: bytes) -> tuple[int, list[str], np.ndarray, np.ndarra
                 out[k, :n] = values[:n]
         arrays.append(out)
     return stamp, names, times, arrays[0], arrays[1], arrays[2]
+
+
+class JointStateCodec:
+    """sensor_msgs/JointState with fixed ``names`` and ``frame_id``, to and from CDR
+    (little-endian out, either byte order in), as rclpy's (de)serializer would
+    (cross-checked in the tests).
+
+    The header's frame and the names are encoded once.  :meth:`encode` writes the
+    stamp and the three arrays (each empty or of any length); :meth:`decode` reads a
+    message with the same frame and names by comparing that block of bytes, padding
+    masked out (~5 us; rclpy's serializer leaves padding bytes uninitialised), and any
+    other message with :func:`joint_state`.
+    """
+
+    def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
+        self.names = tuple(names)
+        self._name_list = list(self.names)
+        padding: set[int] = set()
+        out = bytearray(b"\x00\x01\x00\x00") + bytes(8)          # encapsulation, stamp
+        self._string(out, frame_id, padding)
+        self._uint32(out, len(self.names), padding)
+        for name in self.names:
+            self._string(out, name, padding)
+        self._prefix = bytes(out)
+        # frame and names, after the stamp, as one integer; padding bytes masked out
+        self._mask = int.from_bytes(bytes(0 if i in padding else 0xFF
+                                          for i in range(12, len(out))), "little")
+        self._fixed = int.from_bytes(self._prefix[12:], "little") & self._mask
+
+    def names_block(self) -> tuple[bytes, set[int]]:
+        """The names as CDR (count, then each string), and the offsets of its padding
+        bytes.  The block starts 4-aligned, so its layout is the same wherever it lies
+        in a message (whatever the frame_id)."""
+        out = bytearray(4)                     # a stand-in for the encapsulation header
+        padding: set[int] = set()
+        self._uint32(out, len(self.names), padding)
+        for name in self.names:
+            self._string(out, name, padding)
+        return bytes(out[4:]), {i - 4 for i in padding}
+
+    @staticmethod
+    def _pad(out: bytearray, size: int, padding: set[int] | None = None) -> None:
+        """Zero bytes up to the next multiple of ``size``; their offsets go to ``padding``."""
+        pad = -(len(out) - 4) % size
+        if padding is not None:
+            padding.update(range(len(out), len(out) + pad))
+        out.extend(bytes(pad))
+
+    @classmethod
+    def _uint32(cls, out: bytearray, value: int, padding: set[int] | None = None) -> None:
+        cls._pad(out, 4, padding)
+        out.extend(_LE["I"].pack(value))
+
+    @classmethod
+    def _string(cls, out: bytearray, text: str, padding: set[int]) -> None:
+        encoded = text.encode("utf-8")
+        cls._uint32(out, len(encoded) + 1, padding)
+        out.extend(encoded)
+        out.append(0)
+
+    def encode(self, stamp_ns: int, position: Sequence[float] = (), velocity: Sequence[float] = (),
+               effort: Sequence[float] = ()) -> bytes:
+        """The serialized message stamped ``stamp_ns`` (>= 0)."""
+        out = bytearray(self._prefix)
+        _LE["iI"].pack_into(out, 4, *divmod(int(stamp_ns), 1_000_000_000))
+        for values in (position, velocity, effort):
+            self._uint32(out, len(values))
+            if len(values):
+                self._pad(out, 8)
+                out.extend(np.asarray(values, dtype="<f8").tobytes())
+        return bytes(out)
+
+    def decode(self, data: bytes) -> tuple[int, list[str], np.ndarray, np.ndarray, np.ndarray]:
+        """(stamp ns, names, position, velocity, effort), as :func:`joint_state`."""
+        end = len(self._prefix)
+        if data[1] != 1 or int.from_bytes(data[12:end], "little") & self._mask != self._fixed:
+            return joint_state(data)
+        sec, nanosec = _LE["iI"].unpack_from(data, 4)
+        cur = _Cursor(data, end)
+        return (sec * 1_000_000_000 + nanosec, self._name_list, cur.doubles(), cur.doubles(),
+                cur.doubles())

@@ -8,6 +8,8 @@ imports rclpy; the rest of the package stays ROS-free).
 - :func:`guard_parameter_updates`: run-time changes validated by the node's own
   builder before anything changes; a rejected change leaves everything as it was.
 - :func:`spin_until`: spin an executor in the calling thread until told to stop.
+- :class:`PolledSubscription`: a subscription no executor sees, read when its owner
+  decides (a bounded cost per read, whatever the message rate).
 - :func:`run_node`: the ``main()`` of every executable: a bad parameter at start
   exits non-zero with a message naming it; SIGINT/SIGTERM exit cleanly.
 
@@ -36,7 +38,8 @@ from rclpy.signals import SignalHandlerOptions
 from .parameters import ParameterError, default_parameter_file, load_parameter_file
 
 __all__ = ["ParameterSpec", "SHARED_PARAMETERS", "declare_parameters", "guard_parameter_updates",
-           "run_node", "make_executor", "spin_until", "Throttle", "diagnostic_array"]
+           "run_node", "make_executor", "spin_until", "Throttle", "diagnostic_array",
+           "PolledSubscription"]
 
 _TYPES = {
     "double": ParameterType.PARAMETER_DOUBLE,
@@ -185,6 +188,48 @@ class Throttle:
             return False
         self._next = now + self.period
         return True
+
+
+class PolledSubscription:
+    """A raw subscription drained on demand instead of by an executor.
+
+    An executor pays ~100-200 us of Python per message here, so a topic flooded
+    faster than that starves every other callback of its process (a 10 kHz storm on
+    ``effort_commands`` stopped the simulator's 1 kHz timer).  This subscription
+    lives on a private node that is never added to an executor: DDS keeps the newest
+    ``depth`` messages (KEEP_LAST, the older ones are dropped outside Python) and
+    :meth:`take_all` returns them, oldest first, at about 10-15 us each (3 us when
+    empty).  The reader's cost per call is thus at most ``depth`` takes.
+
+    ``topic`` is resolved by ``owner`` (its namespace and remappings apply); the
+    private node is named ``<owner>_<suffix>`` in the owner's namespace.
+    """
+
+    def __init__(self, owner: Node, msg_type: type, topic: str, qos, suffix: str) -> None:
+        resolved = owner.resolve_topic_name(topic)
+        self._node = Node(f"{owner.get_name()}_{suffix}", namespace=owner.get_namespace(),
+                          context=owner.context, use_global_arguments=False,
+                          start_parameter_services=False, enable_rosout=False)
+        self._subscription = self._node.create_subscription(msg_type, resolved, lambda _: None, qos,
+                                                            raw=True)
+        self.topic = resolved
+        self.depth = qos.depth
+
+    def take_all(self) -> list[tuple[bytes, dict]]:
+        """Every message received since the last call (at most ``depth``), oldest
+        first, as (serialized CDR bytes, message info with ``received_timestamp`` ns)."""
+        handle, msg_type = self._subscription.handle, self._subscription.msg_type
+        taken = []
+        with handle:
+            for _ in range(self.depth):
+                item = handle.take_message(msg_type, True)
+                if item is None:
+                    break
+                taken.append(item)
+        return taken
+
+    def destroy(self) -> None:
+        self._node.destroy_node()
 
 
 def make_executor(context=None):

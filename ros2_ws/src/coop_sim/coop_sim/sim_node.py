@@ -14,8 +14,14 @@ Modes (parameter ``mode``, architecture.md "Time and rate"):
   fallback (hold the last command for ``hold_timeout`` s of simulated time, then
   brake) and counts a missed command: it never deadlocks.
 - ``real_time``: a 1 kHz wall-clock timer steps with the newest valid command;
-  stamps are the node's clock.  Steps that found no command newer than the previous
-  one are counted as not fresh and reported.
+  stamps are the node's clock.  Steps that found no
+  command newer than the previous one are counted as not fresh and reported, with the
+  command round trip (state published to command received, p50/p99 over the last
+  1000).  The commands are read
+  at each tick from a :class:`~coop_model.ros_support.PolledSubscription` (node
+  ``<name>_command_reader``), not by the executor: DDS keeps the newest
+  ``COMMAND_DEPTH`` and a step reads at most that many (~15 us each), so a storm on
+  ``effort_commands`` costs each step a bounded time instead of starving the timer.
 
 Service ``~/emergency_stop`` (std_srvs/Trigger) brakes the arms until
 ``~/release`` (std_srvs/Trigger).  ``~/start`` starts a node launched with
@@ -24,8 +30,8 @@ Service ``~/emergency_stop`` (std_srvs/Trigger) brakes the arms until
 from __future__ import annotations
 
 import math
-import struct
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -44,8 +50,9 @@ from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar, require_vector)
-from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, Throttle, declare_parameters,
-                                    diagnostic_array, guard_parameter_updates, run_node)
+from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, PolledSubscription, Throttle,
+                                    declare_parameters, diagnostic_array, guard_parameter_updates,
+                                    run_node)
 
 from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, Fallback
 from .scene import scene_markers
@@ -54,6 +61,8 @@ from .simulator import ClosedChainSimulator
 __all__ = ["SimNode", "SimConfig", "main"]
 
 MODES = ("lock_step", "real_time")
+#: real time: commands kept between two ticks (a 10 kHz storm brings ~10 per tick)
+COMMAND_DEPTH = 50
 
 SIM_PARAMETERS = (
     ParameterSpec("true_radius", "radius of the simulated (true) object [m]", minimum=0.0),
@@ -125,15 +134,19 @@ class SimNode(Node):
         except ValueError as exc:
             raise ParameterError(f"parameter 'initial.object_pose' with 'true_radius' "
                                  f"{config.true_radius}: {exc}") from None
-        # compile the kernels now (a first step, then the wrenches, on a scratch copy):
-        # a compile inside the lock-step loop would look like a missing command
+        # compile the kernels now (a first step, the wrenches, on a scratch copy; the
+        # command gate's scanner): a compile inside the lock-step loop would look like
+        # a missing command
         scratch = ClosedChainSimulator.assembled(model, config.shared.initial_object_pose)
         scratch.step(np.zeros(model.n_joints), config.shared.control_period)
         scratch.outputs
+        self._codec = cdr.JointStateCodec(JOINT_NAMES)   # joint_states out
+        CommandGate(JOINT_NAMES).check(self._codec.encode(0, effort=np.zeros(model.n_joints)), 0, 0)
         self._period_ns = int(round(config.shared.control_period * 1e9))
         self._step = 0
         self._gate = CommandGate(JOINT_NAMES)
         self._warn = Throttle(1.0)
+        self._refused = Throttle(1.0)
         self._fallback = Fallback(config.hold_timeout, config.brake_damping)
         self._estop = False
         self._saturated = np.zeros(model.n_joints, dtype=bool)
@@ -143,6 +156,9 @@ class SimNode(Node):
         self._pending: np.ndarray | None = None     # real time: newest valid command
         self._pending_ns = -1
         self._published_ns = -1
+        self._published_wall_ns: dict[int, int] = {}   # real time: state stamp -> wall time sent
+        self._round_trip_us: deque[float] = deque(maxlen=1000)
+        self._tick_us: deque[float] = deque(maxlen=1000)      # real time: wall time per tick
         self._running = False
         self._finished = False
         self._waiting_since = 0.0
@@ -160,9 +176,14 @@ class SimNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
         self._pub_markers = self.create_publisher(MarkerArray, "scene/markers", reliable)
         # raw CDR: a command is checked from its bytes (a few us) before any message
-        # object is built (rclpy's deserialisation costs ~70 us), so that a storm of
-        # bad commands cannot starve the stepping
-        self.create_subscription(JointState, "effort_commands", self._on_command, reliable, raw=True)
+        # object is built (rclpy's deserialisation costs ~70 us); in real time read at
+        # the tick, not by the executor (module docstring)
+        self._inbox: PolledSubscription | None = None
+        if config.mode == "lock_step":
+            self.create_subscription(JointState, "effort_commands", self._on_command, reliable, raw=True)
+        else:
+            self._inbox = PolledSubscription(self, JointState, "effort_commands", QoSProfile(
+                depth=COMMAND_DEPTH, reliability=ReliabilityPolicy.RELIABLE), "command_reader")
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self.create_service(Trigger, "~/release", self._on_release)
         self.create_service(Trigger, "~/start", self._on_start)
@@ -227,32 +248,37 @@ class SimNode(Node):
             return self._now_ns()
         return self.get_clock().now().nanoseconds
 
-    def _on_command(self, data: bytes, info: Any = None) -> None:
+    def destroy_node(self) -> None:
+        if self._inbox is not None:
+            self._inbox.destroy()
+        super().destroy_node()
+
+    def _on_command(self, data: bytes, info: Mapping[str, int] | None = None) -> None:
         if not self._running or self._finished:
             return
-        try:
-            stamp_ns, names, _, _, efforts = cdr.joint_state(data)
-        except (ValueError, IndexError, UnicodeDecodeError, struct.error):
-            self._gate.rejected["malformed"] += 1
-            return
-        if stamp_ns == self._last_applied_ns:
-            return  # the same answer again (real time: the controller ran twice on one state)
         if self._config.mode == "lock_step":
             oldest = newest = self._published_ns
         else:
             oldest, newest = self._last_applied_ns + 1, self._published_ns
         try:
-            torque = self._gate.check(names, efforts, stamp_ns, oldest, newest)
+            # a repeat: the same answer again (real time: the controller ran twice on one state)
+            checked = self._gate.check(data, oldest, newest, repeat_ns=self._last_applied_ns)
         except CommandRejected as exc:
             if (exc.reason != "stale" or self._config.mode != "lock_step") and self._warn.ready():
                 self.get_logger().warning(f"rejected effort command: {exc}")
             return
+        if checked is None:
+            return
+        stamp_ns, torque = checked
         self._fallback.accept(torque, self._sim.t)
         if self._config.mode == "lock_step":
             self._last_applied_ns = stamp_ns
             self._advance(torque, fresh=True)
         else:
             self._pending, self._pending_ns = torque, stamp_ns
+            sent_ns = self._published_wall_ns.get(stamp_ns)
+            if sent_ns is not None and info is not None:
+                self._round_trip_us.append((info["received_timestamp"] - sent_ns) * 1e-3)
 
     def _lock_step_watchdog(self) -> None:
         if not self._running or self._finished:
@@ -261,6 +287,9 @@ class SimNode(Node):
             self._advance(self._fallback_torque(), fresh=False)
 
     def _real_time_tick(self) -> None:
+        started = time.perf_counter()
+        for data, info in self._inbox.take_all():
+            self._on_command(data, info)
         if not self._running or self._finished:
             return
         if self._pending is not None and self._pending_ns > self._last_applied_ns:
@@ -268,6 +297,7 @@ class SimNode(Node):
             self._advance(self._pending, fresh=True)
         else:
             self._advance(self._fallback_torque(), fresh=False)
+        self._tick_us.append((time.perf_counter() - started) * 1e6)
 
     def _fallback_torque(self, force_brake: bool = False) -> np.ndarray:
         state = self._sim.state
@@ -288,8 +318,9 @@ class SimNode(Node):
         try:
             self._sim.step(applied, self._config.shared.control_period)
         except ValueError as exc:
-            self.get_logger().error(f"step refused, braking: {exc}")
             self._estop = True
+            if self._refused.ready():
+                self.get_logger().error(f"step refused, braking: {exc}")
             return
         self._fresh_steps += int(fresh)
         self._step += 1
@@ -320,7 +351,6 @@ class SimNode(Node):
         """Messages built once and refilled every step (building rclpy messages costs
         more than publishing them)."""
         self._msg_clock = Clock()
-        self._msg_joints = JointState(name=list(JOINT_NAMES))
         self._msg_pose = PoseStamped()
         self._msg_twist = TwistStamped()
         self._msg_tips = [WrenchStamped(), WrenchStamped()]
@@ -330,19 +360,25 @@ class SimNode(Node):
 
     def _publish_state(self) -> None:
         """Publish state k: the wrenches, pose and twist first, ``joint_states`` (the
-        controller's trigger) after them, then ``clock``.  The 1 kHz topics nobody
-        subscribes to are not filled nor serialized (about 40 us each per step);
-        ``joint_states`` and ``clock`` always go out."""
+        controller's trigger) after them, then ``clock``.  The topics nobody subscribes
+        to are not filled nor serialized (about 40 us each per step, 0.5 ms for the
+        markers) and the wrenches are not even computed (~100 us) when nobody takes
+        them; ``joint_states``, ``clock`` and ``diagnostics`` always go out."""
         stamp_ns = self._state_stamp_ns()
         self._published_ns = stamp_ns
+        if self._inbox is not None:
+            sent = self._published_wall_ns
+            sent[stamp_ns] = time.time_ns()
+            if len(sent) > 20:
+                del sent[next(iter(sent))]
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         state = self._sim.state
-        out = self._sim.outputs
-        wrenches = ((self._pub_tips[0], self._msg_tips[0], out.tip_wrenches[0]),
-                    (self._pub_tips[1], self._msg_tips[1], out.tip_wrenches[1]),
-                    (self._pub_internal, self._msg_internal, out.internal_wrench))
-        for publisher, msg, wrench in wrenches:
+        wrenches = ((self._pub_tips[0], self._msg_tips[0], lambda out: out.tip_wrenches[0]),
+                    (self._pub_tips[1], self._msg_tips[1], lambda out: out.tip_wrenches[1]),
+                    (self._pub_internal, self._msg_internal, lambda out: out.internal_wrench))
+        for publisher, msg, pick in wrenches:
             if publisher.get_subscription_count():
+                wrench = pick(self._sim.outputs)
                 msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
                 force, torque = msg.wrench.force, msg.wrench.torque
                 force.x, force.y, torque.z = float(wrench[0]), float(wrench[1]), float(wrench[2])
@@ -360,18 +396,15 @@ class SimNode(Node):
             vx, vy, omega = state.object_twist.tolist()
             twist.twist.linear.x, twist.twist.linear.y, twist.twist.angular.z = vx, vy, omega
             self._pub_twist.publish(twist)
-        joints = self._msg_joints
-        joints.header.stamp.sec, joints.header.stamp.nanosec = sec, nanosec
-        joints.position = state.q.tolist()
-        joints.velocity = state.qd.tolist()
-        joints.effort = out.torque.tolist()
-        self._pub_joints.publish(joints)
+        self._pub_joints.publish(self._codec.encode(stamp_ns, state.q, state.qd, self._sim.torque))
         clock_sec, clock_nanosec = divmod(self._now_ns(), 1_000_000_000)
         self._msg_clock.clock.sec, self._msg_clock.clock.nanosec = clock_sec, clock_nanosec
         self._pub_clock.publish(self._msg_clock)
         period = self._config.shared.control_period
-        if self._step % max(1, int(round(self._config.marker_period / period))) == 0:
-            self._pub_markers.publish(scene_markers(self._sim.model, state, out, Time(sec=sec, nanosec=nanosec)))
+        if (self._step % max(1, int(round(self._config.marker_period / period))) == 0
+                and self._pub_markers.get_subscription_count()):
+            self._pub_markers.publish(scene_markers(self._sim.model, state, self._sim.outputs,
+                                                    Time(sec=sec, nanosec=nanosec)))
         if self._finished or self._step % max(1, int(round(self._config.diagnostics_period / period))) == 0:
             self._publish_diagnostics(Time(sec=sec, nanosec=nanosec))
         self._waiting_since = time.monotonic()  # the command's wait starts once all is out
@@ -382,6 +415,7 @@ class SimNode(Node):
         values = {
             "mode": self._config.mode,
             "simulated_time": f"{self._sim.t:.6f}",
+            "object_pose": " ".join(f"{v:.6f}" for v in self._sim.state.object_pose),
             "steps": str(self._step),
             "missed_commands": str(self._fallback.missed),
             "fresh_command_fraction": f"{self._fresh_steps / steps:.6f}",
@@ -393,6 +427,10 @@ class SimNode(Node):
             "finished": str(self._finished).lower(),
         }
         values.update({f"rejected_{reason}": str(count) for reason, count in self.rejected_commands.items()})
+        for key, samples in (("command_round_trip_us", self._round_trip_us), ("tick_us", self._tick_us)):
+            if samples:
+                p50, p99 = np.percentile(np.array(samples), (50, 99))
+                values[f"{key}_p50"], values[f"{key}_p99"] = f"{p50:.1f}", f"{p99:.1f}"
         violation = self._sim.constraint_violation()
         values["constraint_violation_m"] = f"{violation[0]:.3e}"
         level = DiagnosticStatus.OK
