@@ -2,7 +2,9 @@
 bare rclpy and no work.  ``ping`` publishes a 6-joint JointState on a 1 kHz timer and,
 at each tick, takes the replies (as the simulator takes commands); ``echo`` answers
 each message as it arrives (as the controller does).  Run as two OS processes by
-bench/realtime.py; ``ping`` prints its figures as JSON.
+bench/realtime.py; ``ping`` prints its figures as JSON: the round trip, the fraction
+of ticks that found the reply to the previous one, and the period between replies
+(DDS receive stamps, as bench/realtime.py measures the commands).
 
 Usage: python bench/bare_peer.py ping|echo SECONDS
 """
@@ -38,11 +40,13 @@ def ping(node: Node) -> dict:
     state = {"k": 0, "answered": -1}
     sent: dict[int, int] = {}
     round_trip_us: list[float] = []
+    received: list[int] = []
     fresh: list[bool] = []
 
     def tick() -> None:
         for data, info in replies.take_all():
             k = cdr.stamp_ns(data)
+            received.append(info["received_timestamp"])
             state["answered"] = max(state["answered"], k)
             if k in sent:
                 round_trip_us.append((info["received_timestamp"] - sent.pop(k)) * 1e-3)
@@ -52,7 +56,7 @@ def ping(node: Node) -> dict:
         sent[state["k"]] = time.time_ns()
         pub.publish(codec.encode(state["k"], [0.0] * 6, [0.0] * 6, [0.0] * 6))
     node.create_timer(1e-3, tick)
-    return {"round_trip_us": round_trip_us, "fresh": fresh}
+    return {"round_trip_us": round_trip_us, "fresh": fresh, "received": received}
 
 
 def main(role: str, seconds: float) -> int:
@@ -68,9 +72,12 @@ def main(role: str, seconds: float) -> int:
         skip = 1000                                      # discovery and warm-up
         rt = np.array(figures["round_trip_us"][skip:])
         fresh = figures["fresh"][skip:]
+        periods_ms = np.diff(figures["received"][skip:]) * 1e-6
         print(json.dumps({"bare_round_trip_us_p50": round(float(np.percentile(rt, 50)), 1),
                           "bare_round_trip_us_p99": round(float(np.percentile(rt, 99)), 1),
                           "bare_fresh_fraction": round(sum(fresh) / max(len(fresh), 1), 6),
+                          "bare_reply_period_p50_ms": round(float(np.percentile(periods_ms, 50)), 4),
+                          "bare_reply_period_p99_ms": round(float(np.percentile(periods_ms, 99)), 4),
                           "bare_ticks": len(fresh)}))
     executor.remove_node(node)
     node.destroy_node()

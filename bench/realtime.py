@@ -3,7 +3,8 @@
 The simulator steps on its 1 kHz wall-clock timer with the newest command; the
 controller answers each state as it arrives.  Measured here, by a separate listener
 process (this one), over 10 s once the controller has taken control: the period
-between consecutive ``effort_commands`` arrivals (p50, p99, max, in ms) and, from the
+between consecutive ``effort_commands`` arrivals (p50, p99, max, in ms; DDS's receive
+stamps, so that the listener's own scheduling stays out) and, from the
 simulator's ``diagnostics`` counters over the same window, the fraction of steps that
 found a command newer than the last (``fresh_command_fraction``), the step rate, the
 command round trip (state sent to command received) and the simulator's time per
@@ -32,7 +33,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from coop_model.ros_support import make_executor
+from coop_model.ros_support import PolledSubscription, make_executor
 
 DURATION = 10.0
 
@@ -72,12 +73,16 @@ def run() -> dict:
     listener = Node("bench_realtime_listener", context=context)
     executor = make_executor(context)
     executor.add_node(listener)
-    arrivals: list[float] = []
+    arrivals: list[int] = []       # DDS receive times (ns) of effort_commands in this process
     diagnostics: dict[str, str] = {}
     history: list[tuple[float, int, float, int]] = []   # (arrival, steps, fresh fraction, missed)
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    listener.create_subscription(JointState, "effort_commands",             # raw: cheap to listen
-                                 lambda _: arrivals.append(time.perf_counter()), reliable, raw=True)
+    # read by polling, with DDS's receive stamps: this process's own scheduling stays out
+    inbox = PolledSubscription(listener, JointState, "effort_commands", reliable, "commands")
+
+    def spin() -> None:
+        executor.spin_once(timeout_sec=0.02)
+        arrivals.extend(info["received_timestamp"] for _, info in inbox.take_all())
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -103,17 +108,17 @@ def run() -> dict:
             executor.spin_once(timeout_sec=0.05)
         settle = time.monotonic()
         while time.monotonic() - settle < 1.0:     # the controller takes control
-            executor.spin_once(timeout_sec=0.05)
+            spin()
         began = time.monotonic()
         window_start = time.perf_counter()
         arrivals.clear()
         while time.monotonic() - began < DURATION:
-            executor.spin_once(timeout_sec=0.05)
+            spin()
         window_end = time.perf_counter()
         measured = list(arrivals)
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+            spin()
     finally:
         for p in processes:
             p.send_signal(signal.SIGINT)
@@ -122,7 +127,7 @@ def run() -> dict:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
-    periods = np.diff(measured) * 1e3
+    periods = np.diff(measured) * 1e-6
     bare = _bare_timer(context)
     executor.remove_node(listener)
     listener.destroy_node()

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import struct
 import time
-from collections import deque
 from typing import Any, Mapping, NamedTuple
 
 import numpy as np
@@ -43,8 +42,9 @@ from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar)
-from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, Throttle, declare_parameters,
-                                    diagnostic_array, guard_parameter_updates, run_node)
+from coop_model.rolling import RollingSamples
+from coop_model.ros_support import (SHARED_PARAMETERS, DiagnosticsMessage, ParameterSpec, Throttle,
+                                    declare_parameters, guard_parameter_updates, run_node)
 
 from .laws import ControlLaw, Measurement, Reference, available_laws, make_law
 from .soft_start import SoftStart
@@ -146,7 +146,8 @@ class ControllerNode(Node):
         self.commands = 0
         self.law_switches = 0
         self.rejected_states = 0
-        self._compute_us: deque[float] = deque(maxlen=1000)
+        self._compute_us = RollingSamples(1000)
+        self._diagnostics = DiagnosticsMessage("coop_controller", "controller")
         self._codec = cdr.JointStateCodec(JOINT_NAMES)    # joint_states in, effort_commands out
 
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -298,7 +299,7 @@ class ControllerNode(Node):
         return bool((np.abs(self._recent_commands - state.effort).max(axis=1) <= 1e-9).any())
 
     def _publish_diagnostics(self, stamp) -> None:
-        timing = np.array(self._compute_us)
+        (p50,) = self._compute_us.percentiles(50)
         values = {
             "control_law": self._law.name,
             "mode": self._mode,
@@ -308,11 +309,10 @@ class ControllerNode(Node):
             "reference": "received" if self._plan is not None else "waiting",
             "soft_start": "active" if self._soft.active else "none",
             "soft_starts": str(self._soft.engagements),
-            "compute_us_p50": f"{np.percentile(timing, 50):.1f}",
-            "compute_us_max": f"{timing.max():.1f}",
+            "compute_us_p50": f"{p50:.1f}",
+            "compute_us_max": f"{self._compute_us.max():.1f}",
         }
-        self._pub_diag.publish(diagnostic_array(stamp, "coop_controller", DiagnosticStatus.OK,
-                                                f"law {self._law.name}", "controller", values))
+        self._pub_diag.publish(self._diagnostics.fill(stamp, DiagnosticStatus.OK, f"law {self._law.name}", values))
 
 
 def main(args: list[str] | None = None) -> int:

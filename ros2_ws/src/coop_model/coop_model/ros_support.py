@@ -22,6 +22,7 @@ and Ctrl-C works, for about 15 % more per message than ``spin()``.
 """
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -38,7 +39,7 @@ from rclpy.signals import SignalHandlerOptions
 from .parameters import ParameterError, default_parameter_file, load_parameter_file
 
 __all__ = ["ParameterSpec", "SHARED_PARAMETERS", "declare_parameters", "guard_parameter_updates",
-           "run_node", "make_executor", "spin_until", "Throttle", "diagnostic_array",
+           "run_node", "make_executor", "spin_until", "Throttle", "DiagnosticsMessage",
            "PolledSubscription"]
 
 _TYPES = {
@@ -162,15 +163,31 @@ def guard_parameter_updates(node: Node, values: dict[str, Any],
     node.add_on_set_parameters_callback(on_set)
 
 
-def diagnostic_array(stamp, name: str, level: int, message: str, hardware_id: str,
-                     values: Mapping[str, str]):
-    """A diagnostic_msgs/DiagnosticArray holding one status with ``values`` as KeyValues."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                              values=[KeyValue(key=k, value=v) for k, v in values.items()])
-    array = DiagnosticArray(status=[status])
-    array.header.stamp = stamp
-    return array
+class DiagnosticsMessage:
+    """A diagnostic_msgs/DiagnosticArray holding one status, built once and refilled:
+    building ~20 KeyValues costs ~150 us, refilling their values a tenth of that,
+    which matters every 100 steps of a 1 kHz loop."""
+
+    def __init__(self, name: str, hardware_id: str) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        self._status = DiagnosticStatus(name=name, hardware_id=hardware_id)
+        self._array = DiagnosticArray(status=[self._status])
+        self._keys: tuple[str, ...] = ()
+        self._pairs: list = []
+
+    def fill(self, stamp, level: bytes, message: str, values: Mapping[str, str]):
+        """The message with this stamp, level, message and ``values`` as KeyValues."""
+        keys = tuple(values)
+        if keys != self._keys:
+            from diagnostic_msgs.msg import KeyValue
+            self._pairs = [KeyValue(key=key) for key in keys]
+            self._status.values = self._pairs
+            self._keys = keys
+        for pair, value in zip(self._pairs, values.values()):
+            pair.value = value
+        self._status.level, self._status.message = level, message
+        self._array.header.stamp = stamp
+        return self._array
 
 
 class Throttle:
@@ -262,6 +279,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             return 1
         executor = make_executor()
         executor.add_node(node)
+        gc.freeze()     # what start-up built is permanent: later collections need not walk it
         try:
             spin_until(executor, stopping.is_set)
         finally:

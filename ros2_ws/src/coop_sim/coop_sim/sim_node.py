@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -50,8 +49,9 @@ from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar, require_vector)
+from coop_model.rolling import RollingSamples
 from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, PolledSubscription, Throttle,
-                                    declare_parameters, diagnostic_array, guard_parameter_updates,
+                                    DiagnosticsMessage, declare_parameters, guard_parameter_updates,
                                     run_node)
 
 from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, Fallback
@@ -63,6 +63,8 @@ __all__ = ["SimNode", "SimConfig", "main"]
 MODES = ("lock_step", "real_time")
 #: real time: commands kept between two ticks (a 10 kHz storm brings ~10 per tick)
 COMMAND_DEPTH = 50
+#: steps between two counts of the optional topics' subscribers
+SUBSCRIBER_REFRESH = 50
 
 SIM_PARAMETERS = (
     ParameterSpec("true_radius", "radius of the simulated (true) object [m]", minimum=0.0),
@@ -157,8 +159,9 @@ class SimNode(Node):
         self._pending_ns = -1
         self._published_ns = -1
         self._published_wall_ns: dict[int, int] = {}   # real time: state stamp -> wall time sent
-        self._round_trip_us: deque[float] = deque(maxlen=1000)
-        self._tick_us: deque[float] = deque(maxlen=1000)      # real time: wall time per tick
+        self._round_trip_us = RollingSamples(1000)
+        self._tick_us = RollingSamples(1000)      # real time: wall time per tick
+        self._diagnostics = DiagnosticsMessage("coop_sim", "simulation")
         self._running = False
         self._finished = False
         self._waiting_since = 0.0
@@ -175,6 +178,9 @@ class SimNode(Node):
         self._pub_clock = self.create_publisher(Clock, "clock", reliable)
         self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
         self._pub_markers = self.create_publisher(MarkerArray, "scene/markers", reliable)
+        self._optional_publishers = (*self._pub_tips, self._pub_internal, self._pub_pose,
+                                     self._pub_twist, self._pub_markers)
+        self._subscribed: set = set()
         # raw CDR: a command is checked from its bytes (a few us) before any message
         # object is built (rclpy's deserialisation costs ~70 us); in real time read at
         # the tick, not by the executor (module docstring)
@@ -359,11 +365,13 @@ class SimNode(Node):
             msg.header.frame_id = "world"
 
     def _publish_state(self) -> None:
-        """Publish state k: the wrenches, pose and twist first, ``joint_states`` (the
-        controller's trigger) after them, then ``clock``.  The topics nobody subscribes
-        to are not filled nor serialized (about 40 us each per step, 0.5 ms for the
-        markers) and the wrenches are not even computed (~100 us) when nobody takes
-        them; ``joint_states``, ``clock`` and ``diagnostics`` always go out."""
+        """Publish state k: the wrist wrenches (before it, for a law that uses them),
+        ``joint_states`` (the controller's trigger) at once, then the pose, twist,
+        ``clock``, markers and diagnostics.  Topics nobody subscribes to are not filled
+        nor serialized (about 40 us each per step, 0.5 ms for the markers) and the
+        wrenches are not even computed (~100 us) when nobody takes them; subscribers
+        are counted every ``SUBSCRIBER_REFRESH`` steps (a new one gets its first message
+        within as many).  ``joint_states``, ``clock`` and ``diagnostics`` always go out."""
         stamp_ns = self._state_stamp_ns()
         self._published_ns = stamp_ns
         if self._inbox is not None:
@@ -371,38 +379,41 @@ class SimNode(Node):
             sent[stamp_ns] = time.time_ns()
             if len(sent) > 20:
                 del sent[next(iter(sent))]
+        if self._step % SUBSCRIBER_REFRESH == 0:
+            self._subscribed = {p for p in self._optional_publishers if p.get_subscription_count()}
+        subscribed = self._subscribed
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         state = self._sim.state
         wrenches = ((self._pub_tips[0], self._msg_tips[0], lambda out: out.tip_wrenches[0]),
                     (self._pub_tips[1], self._msg_tips[1], lambda out: out.tip_wrenches[1]),
                     (self._pub_internal, self._msg_internal, lambda out: out.internal_wrench))
         for publisher, msg, pick in wrenches:
-            if publisher.get_subscription_count():
+            if publisher in subscribed:
                 wrench = pick(self._sim.outputs)
                 msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
                 force, torque = msg.wrench.force, msg.wrench.torque
                 force.x, force.y, torque.z = float(wrench[0]), float(wrench[1]), float(wrench[2])
                 publisher.publish(msg)
-        if self._pub_pose.get_subscription_count():
+        self._pub_joints.publish(self._codec.encode(stamp_ns, state.q, state.qd, self._sim.torque))
+        if self._pub_pose in subscribed:
             pose = self._msg_pose
             pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
             x, y, phi = state.object_pose.tolist()
             pose.pose.position.x, pose.pose.position.y = x, y
             pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * phi), math.cos(0.5 * phi)
             self._pub_pose.publish(pose)
-        if self._pub_twist.get_subscription_count():
+        if self._pub_twist in subscribed:
             twist = self._msg_twist
             twist.header.stamp.sec, twist.header.stamp.nanosec = sec, nanosec
             vx, vy, omega = state.object_twist.tolist()
             twist.twist.linear.x, twist.twist.linear.y, twist.twist.angular.z = vx, vy, omega
             self._pub_twist.publish(twist)
-        self._pub_joints.publish(self._codec.encode(stamp_ns, state.q, state.qd, self._sim.torque))
         clock_sec, clock_nanosec = divmod(self._now_ns(), 1_000_000_000)
         self._msg_clock.clock.sec, self._msg_clock.clock.nanosec = clock_sec, clock_nanosec
         self._pub_clock.publish(self._msg_clock)
         period = self._config.shared.control_period
         if (self._step % max(1, int(round(self._config.marker_period / period))) == 0
-                and self._pub_markers.get_subscription_count()):
+                and self._pub_markers in subscribed):
             self._pub_markers.publish(scene_markers(self._sim.model, state, self._sim.outputs,
                                                     Time(sec=sec, nanosec=nanosec)))
         if self._finished or self._step % max(1, int(round(self._config.diagnostics_period / period))) == 0:
@@ -428,8 +439,8 @@ class SimNode(Node):
         }
         values.update({f"rejected_{reason}": str(count) for reason, count in self.rejected_commands.items()})
         for key, samples in (("command_round_trip_us", self._round_trip_us), ("tick_us", self._tick_us)):
-            if samples:
-                p50, p99 = np.percentile(np.array(samples), (50, 99))
+            if len(samples):
+                p50, p99 = samples.percentiles(50, 99)
                 values[f"{key}_p50"], values[f"{key}_p99"] = f"{p50:.1f}", f"{p99:.1f}"
         violation = self._sim.constraint_violation()
         values["constraint_violation_m"] = f"{violation[0]:.3e}"
@@ -443,7 +454,7 @@ class SimNode(Node):
             level, message = DiagnosticStatus.WARN, "missed, rejected or saturated commands"
         if self._finished:
             message = "finished; " + message
-        self._pub_diag.publish(diagnostic_array(stamp, "coop_sim", level, message, "simulation", values))
+        self._pub_diag.publish(self._diagnostics.fill(stamp, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:
