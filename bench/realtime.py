@@ -1,4 +1,4 @@
-"""Real-time benchmark: one OS process per node, real-time mode, 10 s.
+"""Real-time benchmark: one OS process per node, real-time mode, 3 rounds of 10 s.
 
 The simulator steps on its 1 kHz wall-clock timer with the newest command; the
 controller answers each state as it arrives.  Measured here, by a separate listener
@@ -14,7 +14,9 @@ Peers, measured in the same run: a bare rclpy 1 kHz timer in this process, spun 
 same way (``bare_timer_period_*``), and bench/bare_peer.py: the same contract as
 simulator + controller between two bare rclpy processes doing no work
 (``bare_fresh_fraction``, ``bare_round_trip_us_*``); ``fresh_vs_bare`` is ours over
-that.
+that.  Each figure is the median over ROUNDS rounds, each round our graph then the
+peer (``*_rounds`` list the fresh fractions of every round): this machine's speed
+drifts by tens of percent between minutes.
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ from sensor_msgs.msg import JointState
 from coop_model.ros_support import PolledSubscription, make_executor
 
 DURATION = 10.0
+ROUNDS = 3
 
 
 def _percentiles(periods_ms: np.ndarray) -> dict:
@@ -59,6 +62,33 @@ def _bare_timer(context: Context, seconds: float = 3.0) -> np.ndarray:
 
 
 def run() -> dict:
+    """ROUNDS rounds of (our graph for DURATION, the bare peer for DURATION), each
+    figure the median over the rounds (the machine's speed drifts between runs; each
+    round pairs ours with the peer measured right after it)."""
+    rounds = [(_our_graph(), _bare_peer()) for _ in range(ROUNDS)]
+    out: dict = {}
+    for key in rounds[0][0]:
+        out[key] = _median([ours[key] for ours, _ in rounds])
+    for key in rounds[0][1]:
+        out[key] = _median([bare[key] for _, bare in rounds])
+    out["fresh_vs_bare"] = _median([round(ours["fresh_command_fraction"] / bare["bare_fresh_fraction"], 4)
+                                    for ours, bare in rounds])
+    out["fresh_command_fraction_rounds"] = [ours["fresh_command_fraction"] for ours, _ in rounds]
+    out["bare_fresh_fraction_rounds"] = [bare["bare_fresh_fraction"] for _, bare in rounds]
+    out["rounds"] = ROUNDS
+    context = Context()
+    rclpy.init(context=context)
+    out.update({f"bare_timer_period_{k}": v for k, v in _percentiles(_bare_timer(context)).items()})
+    rclpy.try_shutdown(context=context)
+    return out
+
+
+def _median(values: list) -> float | int:
+    median = float(np.median(values))
+    return int(median) if all(isinstance(v, int) for v in values) else round(median, 6)
+
+
+def _our_graph() -> dict:
     bindir = Path(sys.executable).parent
     common = ["-p", "use_sim_time:=false"]
     commands = [
@@ -128,7 +158,6 @@ def run() -> dict:
             except subprocess.TimeoutExpired:
                 p.kill()
     periods = np.diff(measured) * 1e-6
-    bare = _bare_timer(context)
     executor.remove_node(listener)
     listener.destroy_node()
     rclpy.try_shutdown(context=context)
@@ -142,9 +171,6 @@ def run() -> dict:
                 "missed_commands": missed1 - missed0})
     out.update({key: float(diagnostics[key]) for key in ("command_round_trip_us_p50", "command_round_trip_us_p99",
                                                          "tick_us_p50", "tick_us_p99")})
-    out.update({f"bare_timer_period_{k}": v for k, v in _percentiles(bare).items()})
-    out.update(_bare_peer())
-    out["fresh_vs_bare"] = round(out["fresh_command_fraction"] / out["bare_fresh_fraction"], 4)
     return out
 
 
