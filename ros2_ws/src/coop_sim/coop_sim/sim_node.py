@@ -14,14 +14,16 @@ Modes (parameter ``mode``, architecture.md "Time and rate"):
   fallback (hold the last command for ``hold_timeout`` s of simulated time, then
   brake) and counts a missed command: it never deadlocks.
 - ``real_time``: a 1 kHz wall-clock timer steps with the newest valid command;
-  stamps are the node's clock.  Steps that found no
-  command newer than the previous one are counted as not fresh and reported, with the
-  command round trip (state published to command received, p50/p99 over the last
-  1000).  The commands are read
-  at each tick from a :class:`~coop_model.ros_support.PolledSubscription` (node
-  ``<name>_command_reader``), not by the executor: DDS keeps the newest
-  ``COMMAND_DEPTH`` and a step reads at most that many (~15 us each), so a storm on
-  ``effort_commands`` costs each step a bounded time instead of starving the timer.
+  stamps are the node's clock.  Steps that found no command newer than the previous
+  one are counted as not fresh and reported, with the command round trip (state
+  published to command received) and the time per tick (p50/p99 over the last 1000).
+  The commands are read at each tick from a
+  :class:`~coop_model.ros_support.PolledSubscription` (node ``<name>_command_reader``),
+  not by the executor: DDS keeps the newest ``COMMAND_DEPTH`` and a step reads at most
+  that many (~10-15 us each), so a storm on ``effort_commands`` costs each step a
+  bounded time instead of starving the timer.  A late tick is not caught up: the plant
+  pauses (stepping the missed periods on the held command is a control delay of
+  several periods, which destabilized the joint-space law under a storm).
 
 Service ``~/emergency_stop`` (std_srvs/Trigger) brakes the arms until
 ``~/release`` (std_srvs/Trigger).  ``~/start`` starts a node launched with
