@@ -100,3 +100,35 @@ def _to_big_endian(names, effort, stamp_ns) -> bytes:
     align(8)
     out.extend(struct.pack(f">{len(effort)}d", *effort))
     return bytes(out)
+
+
+def test_newest_valid_picks_the_last_valid_command_and_counts_the_rest_as_check_does():
+    batch = [command(stamp_ns=STAMP - 2), command(names=["x"] * 6), command(effort=[math.nan] * 6),
+             command(stamp_ns=STAMP - 1, effort=[2.0] * 6), b"junk", command(effort=TORQUE[:2]),
+             command(stamp_ns=STAMP + 1), command(stamp_ns=STAMP - 9), command(stamp_ns=STAMP - 5)]
+    gate, reference = CommandGate(JOINT_NAMES), CommandGate(JOINT_NAMES)
+    index, stamp, torque = gate.newest_valid(batch, STAMP - 3, STAMP, repeat_ns=STAMP - 5)
+    assert (index, stamp) == (3, STAMP - 1)
+    np.testing.assert_array_equal(torque, [2.0] * 6)
+    for data in batch:
+        try:
+            reference.check(data, STAMP - 3, STAMP, repeat_ns=STAMP - 5)
+        except CommandRejected:
+            pass
+    assert gate.rejected == reference.rejected == {"joint_names": 1, "non_finite": 1, "malformed": 1,
+                                                   "size": 1, "future": 1, "stale": 1}
+
+
+def test_newest_valid_of_junk_only_is_none_and_describes_the_newest_rejection():
+    gate = CommandGate(JOINT_NAMES)
+    assert gate.last_rejection() is None
+    assert gate.newest_valid([command(names=["x"] * 6), command(effort=[math.inf] * 6)], STAMP, STAMP) is None
+    rejection = gate.last_rejection()
+    assert rejection.reason == "non_finite" and "inf" in str(rejection)
+    assert sum(gate.rejected.values()) == 2
+
+
+def test_newest_valid_reads_big_endian_commands_too():
+    found = CommandGate(JOINT_NAMES).newest_valid([_to_big_endian(JOINT_NAMES, TORQUE, STAMP)], STAMP, STAMP)
+    assert found[:2] == (0, STAMP)
+    np.testing.assert_array_equal(found[2], TORQUE)

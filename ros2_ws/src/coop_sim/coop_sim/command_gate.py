@@ -15,7 +15,7 @@ from __future__ import annotations
 import struct
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from numba import njit
@@ -45,6 +45,7 @@ class CommandRejected(ValueError):
 
 #: what :func:`_scan` finds in a serialized command
 _OK, _NAMES, _SIZE, _NON_FINITE, _MALFORMED, _BIG_ENDIAN = range(6)
+_REASONS = {_NAMES: "joint_names", _SIZE: "size", _NON_FINITE: "non_finite", _MALFORMED: "malformed"}
 
 
 @njit(cache=True)
@@ -139,6 +140,7 @@ class CommandGate:
         block, padding = codec.names_block()
         self._names_block = np.frombuffer(block, np.uint8)
         self._names_mask = np.array([0 if i in padding else 0xFF for i in range(len(block))], np.uint8)
+        self._last_bad: tuple[bytes, int, int] | None = None
 
     def check(self, data: bytes, oldest_ns: int, newest_ns: int,
               repeat_ns: int = -1) -> tuple[int, np.ndarray] | None:
@@ -158,6 +160,47 @@ class CommandGate:
         except CommandRejected as exc:
             self.rejected[exc.reason] += 1
             raise
+
+    def newest_valid(self, messages: Sequence[bytes], oldest_ns: int, newest_ns: int,
+                     repeat_ns: int = -1) -> tuple[int, int, np.ndarray] | None:
+        """The newest valid command among ``messages`` (oldest first) as (its index,
+        stamp ns, torque), or None.  Each message is judged and counted as
+        :meth:`check` would, without raising: a storm's junk costs a scan (~1 us) and a
+        count each (:meth:`last_rejection` describes the newest one, for a log line)."""
+        n, best = len(self.joint_names), None
+        for index, data in enumerate(messages):
+            code, stamp_ns, detail = _scan(np.frombuffer(data, np.uint8), self._names_block, self._names_mask, n)
+            if code == _BIG_ENDIAN:         # rare: the slow way
+                try:
+                    checked = self.check(data, oldest_ns, newest_ns, repeat_ns)
+                except CommandRejected:
+                    self._last_bad = (data, oldest_ns, newest_ns)
+                    continue
+                if checked is not None:
+                    best = (index, *checked)
+                continue
+            reason = _REASONS.get(code)
+            if reason is None and stamp_ns != repeat_ns:
+                reason = "stale" if stamp_ns < oldest_ns else "future" if stamp_ns > newest_ns else None
+                if reason is None:
+                    best = (index, stamp_ns, np.frombuffer(data, "<f8", n, detail).astype(float))
+                    continue
+            if reason is not None:
+                self.rejected[reason] += 1
+                self._last_bad = (data, oldest_ns, newest_ns)
+        return best
+
+    def last_rejection(self) -> CommandRejected | None:
+        """The newest command :meth:`newest_valid` rejected, as the CommandRejected
+        :meth:`check` raises for it (not counted again), or None."""
+        if self._last_bad is None:
+            return None
+        data, oldest_ns, newest_ns = self._last_bad
+        try:
+            CommandGate(self.joint_names).check(data, oldest_ns, newest_ns)
+        except CommandRejected as exc:
+            return exc
+        return None
 
     def _check(self, data: bytes) -> tuple[int, np.ndarray]:
         """(stamp ns, torque) of a well-formed command (names, size, finite), else

@@ -261,32 +261,41 @@ class SimNode(Node):
             self._inbox.destroy()
         super().destroy_node()
 
-    def _on_command(self, data: bytes, info: Mapping[str, int] | None = None) -> None:
+    def _on_command(self, data: bytes) -> None:
+        """Lock-step: a command delivered by the executor; the one stamped like the
+        current state advances time."""
         if not self._running or self._finished:
             return
-        if self._config.mode == "lock_step":
-            oldest = newest = self._published_ns
-        else:
-            oldest, newest = self._last_applied_ns + 1, self._published_ns
         try:
-            # a repeat: the same answer again (real time: the controller ran twice on one state)
-            checked = self._gate.check(data, oldest, newest, repeat_ns=self._last_applied_ns)
+            # a repeat of the applied one is ignored; other stale answers are expected
+            checked = self._gate.check(data, self._published_ns, self._published_ns,
+                                       repeat_ns=self._last_applied_ns)
         except CommandRejected as exc:
-            if (exc.reason != "stale" or self._config.mode != "lock_step") and self._warn.ready():
+            if exc.reason != "stale" and self._warn.ready():
                 self.get_logger().warning(f"rejected effort command: {exc}")
             return
-        if checked is None:
-            return
-        stamp_ns, torque = checked
-        self._fallback.accept(torque, self._sim.t)
-        if self._config.mode == "lock_step":
+        if checked is not None:
+            stamp_ns, torque = checked
+            self._fallback.accept(torque, self._sim.t)
             self._last_applied_ns = stamp_ns
             self._advance(torque, fresh=True)
-        else:
-            self._pending, self._pending_ns = torque, stamp_ns
-            sent_ns = self._published_wall_ns.get(stamp_ns)
-            if sent_ns is not None and info is not None:
-                self._round_trip_us.append((info["received_timestamp"] - sent_ns) * 1e-3)
+
+    def _take_commands(self, items: list[tuple[bytes, Mapping[str, int]]]) -> None:
+        """Real time: the commands that came since the last tick; the newest valid one
+        answering a state newer than the last applied command is kept for this step."""
+        rejected = sum(self._gate.rejected.values())
+        found = self._gate.newest_valid([data for data, _ in items], self._last_applied_ns + 1,
+                                        self._published_ns, repeat_ns=self._last_applied_ns)
+        if sum(self._gate.rejected.values()) > rejected and self._warn.ready():
+            self.get_logger().warning(f"rejected effort command: {self._gate.last_rejection()}")
+        if found is None:
+            return
+        index, stamp_ns, torque = found
+        self._fallback.accept(torque, self._sim.t)
+        self._pending, self._pending_ns = torque, stamp_ns
+        sent_ns = self._published_wall_ns.get(stamp_ns)
+        if sent_ns is not None:
+            self._round_trip_us.append((items[index][1]["received_timestamp"] - sent_ns) * 1e-3)
 
     def _lock_step_watchdog(self) -> None:
         if not self._running or self._finished:
@@ -296,10 +305,11 @@ class SimNode(Node):
 
     def _real_time_tick(self) -> None:
         started = time.perf_counter()
-        for data, info in self._inbox.take_all():
-            self._on_command(data, info)
+        items = self._inbox.take_all()
         if not self._running or self._finished:
             return
+        if items:
+            self._take_commands(items)
         if self._pending is not None and self._pending_ns > self._last_applied_ns:
             self._last_applied_ns = self._pending_ns
             self._advance(self._pending, fresh=True)
