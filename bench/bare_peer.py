@@ -3,7 +3,8 @@ bare rclpy and no work.  ``ping`` publishes a 6-joint JointState on a 1 kHz time
 at each tick, takes the replies (as the simulator takes commands); ``echo`` answers
 each message as it arrives (as the controller does).  Run as two OS processes by
 bench/realtime.py; ``ping`` prints its figures as JSON: the round trip, the fraction
-of ticks that found the reply to the previous one, and the period between replies
+of ticks that found a reply newer than the last one used (as the simulator counts
+fresh commands), and the period between replies
 (DDS receive stamps, as bench/realtime.py measures the commands).
 
 Usage: python bench/bare_peer.py ping|echo SECONDS
@@ -37,7 +38,7 @@ def ping(node: Node) -> dict:
     replies = PolledSubscription(node, JointState, "bare_pong", QoSProfile(
         depth=50, reliability=ReliabilityPolicy.RELIABLE), "replies")
     codec = cdr.JointStateCodec(NAMES)
-    state = {"k": 0, "answered": -1}
+    state = {"k": 0, "answered": -1, "used": -1}
     sent: dict[int, int] = {}
     round_trip_us: list[float] = []
     received: list[int] = []
@@ -50,8 +51,9 @@ def ping(node: Node) -> dict:
             state["answered"] = max(state["answered"], k)
             if k in sent:
                 round_trip_us.append((info["received_timestamp"] - sent.pop(k)) * 1e-3)
-        if pub.get_subscription_count():
-            fresh.append(state["answered"] == state["k"])
+        if pub.get_subscription_count():    # fresh as the simulator counts it: a reply newer than the last used
+            fresh.append(state["answered"] > state["used"])
+            state["used"] = state["answered"]
         state["k"] += 1
         sent[state["k"]] = time.time_ns()
         pub.publish(codec.encode(state["k"], [0.0] * 6, [0.0] * 6, [0.0] * 6))
@@ -86,4 +88,6 @@ def main(role: str, seconds: float) -> int:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) != 3 or sys.argv[1] not in ("ping", "echo"):
+        sys.exit("usage: " + __doc__.split("Usage: ")[1].strip())
     sys.exit(main(sys.argv[1], float(sys.argv[2])))

@@ -34,10 +34,6 @@ GOAL_POSE = (0.3, 0.3, np.pi / 4)
 WARMUP_STEPS = 50
 
 
-def _wrap(angle: float) -> float:
-    return float((angle + np.pi) % (2.0 * np.pi) - np.pi)
-
-
 def load_model() -> tuple[CaseStudyParameters, CooperativeModel]:
     """Parameters and the true-radius model of the case study."""
     path = default_parameter_file()

@@ -21,7 +21,6 @@ drifts by tens of percent between minutes.
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import time
@@ -35,6 +34,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from coop_bringup.processes import stop_processes
 from coop_model.ros_support import PolledSubscription, make_executor
 
 DURATION = 10.0
@@ -104,8 +104,7 @@ def _our_graph() -> dict:
     executor = make_executor(context)
     executor.add_node(listener)
     arrivals: list[int] = []       # DDS receive times (ns) of effort_commands in this process
-    diagnostics: dict[str, str] = {}
-    history: list[tuple[float, int, float, int]] = []   # (arrival, steps, fresh fraction, missed)
+    history: list[tuple[float, dict[str, str]]] = []   # (arrival, the simulator's diagnostics)
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     # read by polling, with DDS's receive stamps: this process's own scheduling stays out
     inbox = PolledSubscription(listener, JointState, "effort_commands", reliable, "commands")
@@ -117,10 +116,7 @@ def _our_graph() -> dict:
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
             if status.name == "coop_sim":
-                diagnostics.update({kv.key: kv.value for kv in status.values})
-                history.append((time.perf_counter(), int(diagnostics["steps"]),
-                                float(diagnostics["fresh_command_fraction"]),
-                                int(diagnostics["missed_commands"])))
+                history.append((time.perf_counter(), {kv.key: kv.value for kv in status.values}))
     listener.create_subscription(DiagnosticArray, "diagnostics", on_diagnostics, reliable)
     processes = [subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL) for c in commands]
@@ -129,8 +125,12 @@ def _our_graph() -> dict:
         start = listener.create_client(Trigger, "/coop_sim/start")
         deadline = time.monotonic() + 60
         while not (start.service_is_ready() and listener.count_publishers("/effort_commands") >= 1):
+            for command, process in zip(commands, processes):
+                if process.poll() is not None:
+                    raise RuntimeError(f"{Path(command[0]).name} exited with code {process.returncode} "
+                                       f"at start; run it by hand to see why: {' '.join(command)}")
             if time.monotonic() > deadline:
-                raise RuntimeError("real-time graph did not come up")
+                raise RuntimeError("real-time graph did not come up in 60 s")
             executor.spin_once(timeout_sec=0.05)
         time.sleep(1.0)
         future = start.call_async(Trigger.Request())
@@ -150,27 +150,24 @@ def _our_graph() -> dict:
         while time.monotonic() < end:
             spin()
     finally:
-        for p in processes:
-            p.send_signal(signal.SIGINT)
-        for p in processes:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(processes)
     periods = np.diff(measured) * 1e-6
     executor.remove_node(listener)
     listener.destroy_node()
     rclpy.try_shutdown(context=context)
     out = {f"period_{k}": v for k, v in _percentiles(periods).items()}
     inside = [h for h in history if window_start <= h[0] <= window_end]
-    (_, steps0, fresh0, missed0), (_, steps1, fresh1, missed1) = inside[0], inside[-1]
+    (wall0, first), (wall1, last) = inside[0], inside[-1]
+    steps0, steps1 = int(first["steps"]), int(last["steps"])
+    fresh0, fresh1 = float(first["fresh_command_fraction"]), float(last["fresh_command_fraction"])
     steps = steps1 - steps0
     out.update({"commands": len(measured),
                 "fresh_command_fraction": round((fresh1 * steps1 - fresh0 * steps0) / steps, 6),
-                "sim_steps": steps, "sim_step_rate_hz": round(steps / (inside[-1][0] - inside[0][0]), 1),
-                "missed_commands": missed1 - missed0})
-    out.update({key: float(diagnostics[key]) for key in ("command_round_trip_us_p50", "command_round_trip_us_p99",
-                                                         "tick_us_p50", "tick_us_p99")})
+                "sim_steps": steps, "sim_step_rate_hz": round(steps / (wall1 - wall0), 1),
+                "missed_commands": int(last["missed_commands"]) - int(first["missed_commands"])})
+    # the simulator's own figures over its last 1000 ticks, at the window's end
+    out.update({key: float(last[key]) for key in ("command_round_trip_us_p50", "command_round_trip_us_p99",
+                                                  "tick_us_p50", "tick_us_p99")})
     return out
 
 

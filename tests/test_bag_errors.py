@@ -79,3 +79,28 @@ def test_record_into_existing_directory_fails_at_start_from_the_cli(tmp_path):
     result = subprocess.run([COOP_BAG, "record", "-o", str(taken)], env=ros_env(),
                             capture_output=True, text=True, timeout=60)
     _assert_clear_error(result, taken, "already exists")
+
+
+def test_truncated_message_inside_a_bag_is_a_clear_error_naming_the_file(tmp_path):
+    """A well-formed bag whose /object/pose message is cut short (14 bytes)."""
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from coop_bag.qos import qos_to_dict, recording_qos
+    from coop_bag.writer import BagWriter
+    from coop_model.cooperative import JOINT_NAMES
+
+    path = tmp_path / "joint_space"
+    bag = BagWriter(path)
+    qos = [qos_to_dict(recording_qos(True, False, 10))]
+    reference = bag.add_topic("/joint_reference", "trajectory_msgs/msg/JointTrajectory", qos)
+    pose = bag.add_topic("/object/pose", "geometry_msgs/msg/PoseStamped", qos)
+    plan = JointTrajectory(joint_names=list(JOINT_NAMES),
+                           points=[JointTrajectoryPoint(positions=[0.0] * 6, velocities=[0.0] * 6,
+                                                        accelerations=[0.0] * 6)])
+    bag.write(reference, serialize_message(plan), 1)
+    bag.write(pose, b"\x00\x01\x00\x00" + bytes(10), 2)
+    bag.close()
+    with pytest.raises(BagError, match="malformed CDR message") as caught:
+        series_from_bag(path)
+    assert str(path) in str(caught.value)

@@ -45,6 +45,8 @@ def test_valid_command_gives_its_stamp_and_torque(data):
     ("malformed", b"\x00\x01\x00\x00" + bytes(10)),
     ("malformed", command()[:-9]),
     ("malformed", b"\x00\x01\x00\x00" + b"\xff" * 60),
+    ("malformed", command()[:1] + b"\x02" + command()[2:]),          # a parameter-list encoding
+    ("joint_names", command().replace(b"arm1_joint1", b"arm1_joint\xff")),   # not UTF-8
 ])
 def test_bad_command_is_rejected_under_its_reason_and_counted(reason, data):
     gate = CommandGate(JOINT_NAMES)

@@ -3,7 +3,6 @@
 listener node in the test process.  No tests here."""
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from coop_bringup.processes import stop_processes
 from coop_model.ros_support import make_executor
 from test_bag_helpers import ros_env
 
@@ -37,19 +37,6 @@ def start_node(exe: str, params: dict[str, Any], log_dir: Path) -> subprocess.Po
     log = (log_dir / f"{exe}.{time.monotonic_ns()}.log").open("wb")
     return subprocess.Popen([str(VENV_BIN / exe), *ros_args(params)], env=ros_env(),
                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
-
-
-def stop(processes: list[subprocess.Popen]) -> None:
-    """SIGINT each still-running process we started, then SIGKILL after 10 s."""
-    for process in processes:
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-    for process in processes:
-        try:
-            process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=5)
 
 
 class Listener(Node):
@@ -137,7 +124,7 @@ class ProcessGraph:
         assert self.call("start").success
 
     def close(self) -> None:
-        stop(self.started)
+        stop_processes(self.started)
         self.executor.remove_node(self.listener)
         self.listener.destroy_node()
         self.executor.shutdown()

@@ -74,3 +74,20 @@ def test_unreachable_goal_rejection_is_logged_naming_the_arm(rejected):
 def test_unreachable_goal_keeps_the_previous_reference(rejected):
     assert len(rejected["references"]) == 1   # no new joint_reference published
     assert rejected["ik"].plan is rejected["plan_before"]
+
+
+def test_goal_stamped_far_in_the_future_is_rejected_and_the_reference_kept(context):
+    """A wall-clock stamp (~1.8e9 s) reaching a simulated-time IK node would otherwise
+    ask for a hold of ~1e12 samples."""
+    ik = IkNode(context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    try:
+        plan_before = ik.plan
+        goal = PoseStamped()
+        goal.header.stamp.sec = 1_800_000_000
+        goal.pose.position.x, goal.pose.position.y = 0.3, 0.3
+        goal.pose.orientation.w = 1.0
+        ik._on_goal(goal)
+        assert ik.rejected_goals == 1
+        assert ik.plan is plan_before
+    finally:
+        ik.destroy_node()

@@ -10,21 +10,14 @@ import time
 
 import numpy as np
 import pytest
-from sensor_msgs.msg import JointState
 
 from coop_bringup.graph import InProcessGraph
 from coop_model.cooperative import JOINT_NAMES
 from coop_sim.command_gate import REJECTION_REASONS
-from helpers.ros_probe import arrays, probe_factory, stamp_ns
+from helpers.ros_probe import arrays, effort_command, probe_factory, stamp_ns
 
 BAD = 123.0
 EXPECTED = {"joint_names": 2, "size": 1, "non_finite": 2, "stale": 1, "future": 1, "malformed": 0}
-
-
-def _command(names, efforts, stamp: int) -> JointState:
-    msg = JointState(name=list(names), effort=[float(e) for e in efforts])
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-    return msg
 
 
 @pytest.fixture(scope="module")
@@ -42,18 +35,18 @@ def real_time():
         state = probe.joint_states[-1]
         good_stamp = stamp_ns(state.header.stamp)
         good = sim.simulator.model.gravity_compensation(np.array(state.position))
-        probe.effort_publisher.publish(_command(JOINT_NAMES, good, good_stamp))
+        probe.effort_publisher.publish(effort_command(JOINT_NAMES, good, good_stamp))
         g.spin_until(lambda: sim._last_applied_ns == good_stamp, 10.0, "valid command applied")
         g.spin_until(lambda: len(probe.joint_states) >= 10, 30.0, "joint states")
         now = stamp_ns(probe.joint_states[-1].header.stamp)
         bad = [
-            _command(tuple(reversed(JOINT_NAMES)), [BAD] * 6, now),
-            _command([f"joint{i}" for i in range(6)], [BAD] * 6, now),
-            _command(JOINT_NAMES, [BAD] * 5, now),
-            _command(JOINT_NAMES, [BAD] * 5 + [math.nan], now),
-            _command(JOINT_NAMES, [BAD] * 5 + [math.inf], now),
-            _command(JOINT_NAMES, [BAD] * 6, good_stamp - 1_000_000),     # older than the applied one
-            _command(JOINT_NAMES, [BAD] * 6, now + 1_000_000_000),        # 1 s ahead of any state
+            effort_command(tuple(reversed(JOINT_NAMES)), [BAD] * 6, now),
+            effort_command([f"joint{i}" for i in range(6)], [BAD] * 6, now),
+            effort_command(JOINT_NAMES, [BAD] * 5, now),
+            effort_command(JOINT_NAMES, [BAD] * 5 + [math.nan], now),
+            effort_command(JOINT_NAMES, [BAD] * 5 + [math.inf], now),
+            effort_command(JOINT_NAMES, [BAD] * 6, good_stamp - 1_000_000),     # older than the applied one
+            effort_command(JOINT_NAMES, [BAD] * 6, now + 1_000_000_000),        # 1 s ahead of any state
         ]
         sent_at = len(probe.joint_states)
         for msg in bad:

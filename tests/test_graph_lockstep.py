@@ -14,7 +14,6 @@ import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
 
 from coop_bringup.closed_loop import run_case_study
 from coop_bringup.graph import InProcessGraph
@@ -23,7 +22,7 @@ from coop_ik.ik_node import IkNode
 from coop_model.cooperative import JOINT_NAMES
 from coop_model.ros_support import make_executor
 from coop_sim.command_gate import REJECTION_REASONS
-from helpers.ros_probe import arrays, probe_factory, stamp_ns
+from helpers.ros_probe import arrays, effort_command, probe_factory, stamp_ns
 
 SHORT = 0.3
 TOL = 1e-9
@@ -121,6 +120,17 @@ def test_effort_after_a_law_switch_equals_the_ros_free_loop_with_the_same_switch
     np.testing.assert_allclose(efforts[~after], run.tau[~after], rtol=0, atol=TOL)
 
 
+def test_force_law_then_a_switch_away_from_it_equal_the_ros_free_loop(params):
+    """The wrist-wrench law through the graph (the controller subscribes the tip
+    wrenches, waits for those of each state), then a live switch to a law without
+    them (the controller drops the subscriptions)."""
+    switch = (0.2, "joint_space")
+    seen = record("object_space_force", SHORT, switches=[switch])
+    run = run_case_study(params, "object_space_force", duration=SHORT, switch=switch)
+    np.testing.assert_allclose(arrays(seen["probe"].effort_commands, "effort"), run.tau, rtol=0, atol=TOL)
+    assert seen["graph"].controller_node.law.name == "joint_space"
+
+
 def test_law_switch_changes_the_torque_from_the_unswitched_law(switched, graph_runs):
     efforts = arrays(switched["probe"].effort_commands, "effort")
     unswitched = arrays(graph_runs["joint_space"]["probe"].effort_commands, "effort")
@@ -192,7 +202,7 @@ def test_simulator_without_a_controller_does_not_deadlock_and_finishes(uncontrol
     assert len(uncontrolled["probe"].joint_states) == round(NO_CONTROLLER_DURATION / 1e-3) + 1
 
 
-def test_simulator_without_a_controller_counts_every_step_as_a_missed_command(uncontrolled):
+def test_simulator_without_a_controller_counts_every_step_as_a_missedeffort_command(uncontrolled):
     steps = round(NO_CONTROLLER_DURATION / 1e-3)
     assert uncontrolled["graph"].sim_node.missed_commands == steps
     diagnostics = uncontrolled["probe"].last_diagnostics("coop_sim")
@@ -236,7 +246,7 @@ def held():
         g.spin_until(lambda: len(probe.joint_states) > 0, 30.0, "joint state 0")
         good = np.full(6, 7.0) + g.sim_node.simulator.model.gravity_compensation(
             np.array(probe.joint_states[0].position))
-        probe.effort_publisher.publish(_command(JOINT_NAMES, good, 0))
+        probe.effort_publisher.publish(effort_command(JOINT_NAMES, good, 0))
         g.spin_until(lambda: len(probe.joint_states) > 1, 30.0, "joint state 1")
         assert g.sim_node.set_parameters([Parameter("command_timeout", value=0.01)])[0].successful
         g.spin_until(lambda: g.sim_node.finished, 60.0, "finish")
@@ -272,12 +282,6 @@ def test_fallback_brakes_once_past_hold_timeout(held):
 BAD = 123.0
 
 
-def _command(names, efforts, stamp: int) -> JointState:
-    msg = JointState(name=list(names), effort=[float(e) for e in efforts])
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-    return msg
-
-
 @pytest.fixture(scope="module")
 def malformed():
     """A lock-step simulator (no controller, long command timeout) driven by a test
@@ -298,7 +302,7 @@ def malformed():
             state = probe.joint_states[k]
             torque = g.sim_node.simulator.model.gravity_compensation(np.array(state.position))
             sent_good.append(torque)
-            probe.effort_publisher.publish(_command(JOINT_NAMES, torque, stamp_ns(state.header.stamp)))
+            probe.effort_publisher.publish(effort_command(JOINT_NAMES, torque, stamp_ns(state.header.stamp)))
 
         answer(0)
         answer(1)
@@ -306,17 +310,17 @@ def malformed():
         now = stamp_ns(probe.joint_states[2].header.stamp)
         period = 1_000_000
         bad = {
-            "wrong_order": _command(tuple(reversed(JOINT_NAMES)), [BAD] * 6, now),
-            "wrong_names": _command([f"joint{i}" for i in range(6)], [BAD] * 6, now),
-            "wrong_length": _command(JOINT_NAMES, [BAD] * 5, now),
-            "nan": _command(JOINT_NAMES, [BAD] * 5 + [math.nan], now),
-            "stale": _command(JOINT_NAMES, [BAD] * 6, now - 2 * period),
-            "future": _command(JOINT_NAMES, [BAD] * 6, now + period),
+            "wrong_order": effort_command(tuple(reversed(JOINT_NAMES)), [BAD] * 6, now),
+            "wrong_names": effort_command([f"joint{i}" for i in range(6)], [BAD] * 6, now),
+            "wrong_length": effort_command(JOINT_NAMES, [BAD] * 5, now),
+            "nan": effort_command(JOINT_NAMES, [BAD] * 5 + [math.nan], now),
+            "stale": effort_command(JOINT_NAMES, [BAD] * 6, now - 2 * period),
+            "future": effort_command(JOINT_NAMES, [BAD] * 6, now + period),
         }
         for msg in bad.values():
             probe.effort_publisher.publish(msg)
         # bytes that are no JointState at all: a truncated serialisation
-        probe.effort_publisher.publish(serialize_message(_command(JOINT_NAMES, [BAD] * 6, now))[:40])
+        probe.effort_publisher.publish(serialize_message(effort_command(JOINT_NAMES, [BAD] * 6, now))[:40])
         answer(2)
         g.spin_until(lambda: g.sim_node.finished and any(
             d.get("finished") == "true" for d in probe.diagnostics.get("coop_sim", [])),

@@ -6,7 +6,7 @@ import time
 
 import pytest
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from coop_model import cdr
@@ -67,3 +67,15 @@ def test_reader_node_offers_no_services(pair):
     owner, _, _ = pair
     time.sleep(0.2)
     assert owner.get_service_names_and_types_by_node("polled_owner_reader", "/polltest") == []
+
+
+@pytest.mark.parametrize("history, depth", [(HistoryPolicy.KEEP_LAST, 0), (HistoryPolicy.KEEP_ALL, 5)])
+@pytest.mark.filterwarnings("ignore:A zero depth with KEEP_LAST")
+def test_unbounded_or_empty_history_is_refused(context, history, depth):
+    qos = QoSProfile(history=history, depth=depth)
+    owner = Node("polled_refusing", context=context)
+    try:
+        with pytest.raises(ValueError, match="KEEP_LAST history with depth >= 1"):
+            PolledSubscription(owner, JointState, "commands", qos, "reader")
+    finally:
+        owner.destroy_node()

@@ -55,6 +55,13 @@ def probe_factory(store: list, **kwargs: Any) -> Callable:
     return factory
 
 
+def effort_command(names, efforts, stamp: int) -> JointState:
+    """An effort command (JointState with names and efforts) stamped ``stamp`` ns."""
+    msg = JointState(name=list(names), effort=[float(e) for e in efforts])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+    return msg
+
+
 def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 

@@ -8,7 +8,8 @@ writes them to a :class:`~coop_bag.writer.BagWriter` from a background thread.
   publisher is (``joint_reference``); deep subscription queues (``queue_depth``) so
   bursts at 1 kHz are buffered in the middleware, not dropped.
 - Log time: the node's clock (simulation time with ``use_sim_time``); publish time:
-  the publisher's source timestamp.
+  the same (rclpy hands raw subscription callbacks no message info under the events
+  executor, so the publisher's source timestamp is not available here).
 - The callbacks only append to a queue; serialisation to chunks and compression run
   on the writer thread.  :meth:`Recorder.close` drains the queue and finishes the bag.
 """
@@ -34,7 +35,6 @@ from .writer import DEFAULT_CHUNK_SIZE, BagWriter
 __all__ = ["Recorder", "NODE_NAME"]
 
 NODE_NAME = "coop_recorder"
-_HIDDEN = ("/_",)
 
 
 class Recorder(Node):
@@ -76,7 +76,7 @@ class Recorder(Node):
         self._lock = threading.Lock()
         for topic in GRAPH_TOPICS:
             if self._selected(topic.name):
-                self._subscribe(topic.name, topic.type_name, True, topic.transient_local, None)
+                self._subscribe(topic.name, topic.type_name, True, topic.transient_local)
         self._discover()
         self._discovery_timer = self.create_timer(discovery_period, self._discover)
         self._thread = threading.Thread(target=self._write_loop, name="coop_recorder_writer",
@@ -92,8 +92,7 @@ class Recorder(Node):
             return name in self._wanted
         return not any(part.startswith("_") for part in name.split("/"))
 
-    def _subscribe(self, name: str, type_name: str, reliable: bool, transient_local: bool,
-                   offered: list[dict[str, Any]] | None = None) -> None:
+    def _subscribe(self, name: str, type_name: str, reliable: bool, transient_local: bool) -> None:
         try:
             msg_type = message_class(type_name)
         except BagError as exc:
@@ -106,11 +105,8 @@ class Recorder(Node):
         queue_append = self._queue.append
         now = self.get_clock().now
 
-        def callback(data: bytes, info: Any = None) -> None:
-            # rclpy's default executor passes the message info; the events executor
-            # calls with the message alone
-            source = info.get("source_timestamp") if isinstance(info, dict) else None
-            queue_append((name, data, now().nanoseconds, source))
+        def callback(data: bytes) -> None:
+            queue_append((name, data, now().nanoseconds))
 
         old = self._subs.pop(name, None)
         if old is not None:
@@ -131,20 +127,19 @@ class Recorder(Node):
             publishers = self.get_publishers_info_by_topic(name)
             if not publishers:
                 continue
-            offered = [qos_to_dict(p.qos_profile) for p in publishers]
             reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
             latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
                           for p in publishers)
             known = self._types.get(name)
             if known is None:
-                self._subscribe(name, types[0], reliable, latched, offered)
+                self._subscribe(name, types[0], reliable, latched)
                 self.get_logger().info(f"recording {name} [{types[0]}]")
                 continue
             if known not in types:
                 continue
             if name in self._subs and self._reliable.get(name) and not reliable:
                 self.get_logger().warning(f"{name}: best-effort publisher, re-subscribing best effort")
-                self._subscribe(name, known, False, latched, offered)
+                self._subscribe(name, known, False, latched)
 
     def _channel_for(self, name: str) -> int:
         """Channel of ``name``, registered at its first message with the QoS its
@@ -165,7 +160,7 @@ class Recorder(Node):
         queue = self._queue
         while True:
             try:
-                name, data, log_time, source = queue.popleft()
+                name, data, log_time = queue.popleft()
             except IndexError:
                 if self._stop.is_set():
                     return
@@ -181,7 +176,7 @@ class Recorder(Node):
                 continue
             with self._lock:
                 try:
-                    self.writer.write(self._channel_for(name), data, log_time, source or log_time)
+                    self.writer.write(self._channel_for(name), data, log_time)
                 except BagError as exc:
                     self._fail(exc)
 

@@ -7,6 +7,7 @@ plan), computed from integer nanoseconds so that wall-clock stamps lose no preci
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,11 +43,6 @@ class RunSeries:
     t0_ns: int = 0
     source: str = ""
     joint_names: tuple[str, ...] = field(default_factory=tuple)
-
-
-def yaw_from_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
-    """Rotation about z of a quaternion (planar yaw)."""
-    return float(np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
 
 
 def merge_plans(plans: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
@@ -96,7 +92,7 @@ def series_from_bag(path: str | Path | BagFile, law: str | None = None) -> RunSe
                            f"{channel.message_encoding!r}, expected {expected[topic]} / cdr")
     cid_ref, cid_pose = by_topic["/joint_reference"], by_topic["/object/pose"]
     cid_arm2, cid_int = by_topic.get("/arm2/tip_wrench"), by_topic.get("/object/internal_wrench")
-    plans, names_seen = [], []
+    plans = []
     pose_t, pose_v, arm2_t, arm2_v, int_t, int_v = [], [], [], [], [], []
     pose_dec, wrench_dec = cdr.pose_stamped, cdr.wrench_stamped
     try:
@@ -119,8 +115,7 @@ def series_from_bag(path: str | Path | BagFile, law: str | None = None) -> RunSe
                 if order is not None:
                     q, qd, qdd = q[:, order], qd[:, order], qdd[:, order]
                 plans.append((stamp, times, q, qd, qdd))
-                names_seen = names
-    except (IndexError, ValueError, UnicodeDecodeError) as exc:
+    except (IndexError, ValueError, UnicodeDecodeError, struct.error) as exc:
         raise BagError(f"{source}: malformed CDR message ({exc})") from None
     if not plans or not plans[0][1].size:
         raise BagError(f"{source}: /joint_reference holds no trajectory points")
@@ -144,4 +139,4 @@ def series_from_bag(path: str | Path | BagFile, law: str | None = None) -> RunSe
         arm2_time=rel(arm2_t), arm2_force=arm2[:, :2],
         internal_time=rel(int_t), internal_wrench=internal[:, [0, 1, 5]],
         reference_velocities=qd, reference_accelerations=qdd, t0_ns=int(t0), source=source,
-        joint_names=tuple(names_seen) or tuple(JOINT_NAMES))
+        joint_names=tuple(JOINT_NAMES))     # the columns were put in this order above

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -26,6 +25,8 @@ from typing import Any, Callable
 
 from coop_model.parameters import (ParameterError, default_parameter_file, load_parameter_file,
                                    require_scalar)
+
+from .processes import stop_processes
 
 __all__ = ["main", "RunOptions", "run_in_process", "run_in_processes"]
 
@@ -42,12 +43,12 @@ class RunOptions:
         for name in (law, switch_to):
             if name is not None and name not in laws:
                 raise ParameterError(f"unknown law {name!r}; known: {', '.join(sorted(laws))}")
+        if not (duration > 0.0 and duration < 1e6):
+            raise ParameterError(f"--duration must be positive and below 1e6 s, got {duration}")
         if (switch_at is None) != (switch_to is None):
             raise ParameterError("--switch-at and --switch-to go together")
         if switch_at is not None and not 0.0 <= switch_at <= duration:
             raise ParameterError(f"--switch-at must lie in [0, {duration}], got {switch_at}")
-        if not (duration > 0.0 and duration < 1e6):
-            raise ParameterError(f"--duration must be positive, got {duration}")
         if true_radius is not None and not true_radius > 0.0:
             raise ParameterError(f"--true-radius must be positive, got {true_radius}")
         self.params_file = Path(params) if params else default_parameter_file()
@@ -134,6 +135,7 @@ def run_in_processes(options: RunOptions) -> dict[str, Any]:
     """One OS process per node (the installed executables); this process drives them
     through their services and parameters, as a user with ``ros2`` would."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rcl_interfaces.msg import Parameter as ParameterMsg
     from rcl_interfaces.msg import ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
@@ -142,7 +144,9 @@ def run_in_processes(options: RunOptions) -> dict[str, Any]:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory
 
+    from coop_ik.ik_node import REFERENCE_QOS
     from coop_model.ros_support import make_executor
 
     bindir = Path(sys.executable).parent
@@ -163,6 +167,16 @@ def run_in_processes(options: RunOptions) -> dict[str, Any]:
     clock = {"t": 0.0}
     node.create_subscription(Clock, "clock", lambda m: clock.__setitem__(
         "t", m.clock.sec + 1e-9 * m.clock.nanosec), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    simulator: dict[str, str] = {}      # the simulator's latest diagnostics values
+    references: list = []               # the IK's plan is out (the controller latches it too)
+    node.create_subscription(JointTrajectory, "joint_reference", references.append, REFERENCE_QOS)
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == "coop_sim":
+                simulator.update({kv.key: kv.value for kv in status.values})
+    node.create_subscription(DiagnosticArray, "diagnostics", on_diagnostics,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
 
     def wait(future, what: str, timeout: float = 30.0):
         deadline = time.monotonic() + timeout
@@ -182,10 +196,10 @@ def run_in_processes(options: RunOptions) -> dict[str, Any]:
         start = node.create_client(Trigger, "/coop_sim/start")
         deadline = time.monotonic() + 60.0
         while not (start.service_is_ready() and node.count_subscribers("/effort_commands") >= 1
-                   and node.count_publishers("/effort_commands") >= 1
+                   and node.count_publishers("/effort_commands") >= 1 and references
                    and (not options.record or node.count_subscribers("/joint_states") >= 2)):
             if time.monotonic() > deadline:
-                raise RuntimeError("the nodes did not come up within 60 s")
+                raise RuntimeError("the nodes did not come up (with the IK's reference) within 60 s")
             for name, process in processes.items():
                 if process.poll() is not None:
                     raise RuntimeError(f"{name} exited with code {process.returncode} at start")
@@ -211,17 +225,16 @@ def run_in_processes(options: RunOptions) -> dict[str, Any]:
                     raise RuntimeError(f"{name} exited with code {process.returncode} during the run")
         wall = time.monotonic() - started
         progress(options.duration)
-        time.sleep(0.3)
-        return {"simulated_s": clock["t"], "wall_s": wall}
+        # the simulator's final diagnostics (sent with its last step)
+        deadline = time.monotonic() + 5.0
+        while simulator.get("finished") != "true" and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if simulator.get("finished") != "true":
+            raise RuntimeError("the simulator's final diagnostics did not arrive")
+        return {"simulated_s": clock["t"], "wall_s": wall,
+                "missed_commands": int(simulator["missed_commands"])}
     finally:
-        for process in processes.values():
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        for process in processes.values():
-            try:
-                process.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                process.kill()
+        stop_processes(processes.values(), timeout=15.0)
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown(context=context)

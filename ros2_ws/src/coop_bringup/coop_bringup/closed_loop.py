@@ -248,7 +248,7 @@ def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: floa
     for time, name in switches:
         if name not in names:
             names.append(name)
-            laws.append(make_law(name, nominal, gains))
+            laws.append(make_law(name, nominal, gains, control_period=dt))
         first = int(np.ceil(time / dt - 1e-9))
         if schedule and schedule[-1][0] == first:
             schedule[-1] = (first, names.index(name))

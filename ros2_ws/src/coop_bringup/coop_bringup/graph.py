@@ -102,7 +102,7 @@ class InProcessGraph:
                 if publishers and subscription.get_publisher_count() < publishers:
                     return False
         if self.controller_node is not None:
-            if self.controller_node._plan is None:
+            if not self.controller_node.has_reference:
                 return False
             if self.sim_node.count_publishers("effort_commands") < 1:
                 return False

@@ -473,20 +473,30 @@ def write_plots(rows: Sequence[dict[str, Any]], out_dir: Path) -> tuple[Path, ..
 
 # -- command line --------------------------------------------------------------------------
 
+#: the most points a start:stop:step range may expand to
+MAX_RANGE_POINTS = 10_000
+
+
 def _number_list(text: str) -> tuple[float, ...]:
     """'a,b,c' or 'start:stop:step' (stop included)."""
     text = text.strip()
     try:
         if ":" in text:
             start, stop, step = (float(part) for part in text.split(":"))
-            if step <= 0.0 or stop < start:
+            if not all(map(math.isfinite, (start, stop, step))) or step <= 0.0 or stop < start:
                 raise ValueError
             count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            if count > MAX_RANGE_POINTS:
+                raise ValueError
             return tuple(round(start + k * step, 9) for k in range(count))
-        return tuple(float(part) for part in text.split(",") if part.strip())
+        values = tuple(float(part) for part in text.split(",") if part.strip())
+        if not all(map(math.isfinite, values)):
+            raise ValueError
+        return values
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected a comma list or start:stop:step (step > 0), got {text!r}") from None
+            f"expected a comma list of finite numbers or start:stop:step (finite, step > 0, at "
+            f"most {MAX_RANGE_POINTS} points), got {text!r}") from None
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -46,7 +46,7 @@ from coop_model.rolling import RollingSamples
 from coop_model.ros_support import (SHARED_PARAMETERS, DiagnosticsMessage, ParameterSpec, Throttle,
                                     declare_parameters, guard_parameter_updates, run_node)
 
-from .laws import ControlLaw, Measurement, Reference, available_laws, make_law
+from .laws import ControlLaw, Measurement, Reference, UnknownLawError, make_law
 from .soft_start import SoftStart
 
 __all__ = ["ControllerNode", "main"]
@@ -101,9 +101,8 @@ class _Plan:
             raise ValueError(f"joint_reference names {list(msg.joint_names)} are not {list(JOINT_NAMES)}")
         if not msg.points:
             raise ValueError("joint_reference has no points")
-        self.t0_ns = _stamp_ns(msg.header.stamp)
-        offsets = np.array([p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec
-                            for p in msg.points], dtype=np.int64)
+        offsets = np.array([_stamp_ns(p.time_from_start) for p in msg.points], dtype=np.int64)
+        self.t0_ns = _stamp_ns(msg.header.stamp) + int(offsets[0])   # the first point's time
         self.q = np.array([p.positions for p in msg.points], dtype=float)
         self.qd = np.array([p.velocities for p in msg.points], dtype=float)
         self.qdd = np.array([p.accelerations for p in msg.points], dtype=float)
@@ -114,8 +113,8 @@ class _Plan:
         if not all(np.isfinite(a).all() for a in (self.q, self.qd, self.qdd)):
             raise ValueError("joint_reference holds non-finite values")
         self.dt_ns = int(offsets[1] - offsets[0]) if len(offsets) > 1 else 1
-        if len(offsets) > 1 and np.any(np.diff(offsets) != self.dt_ns):
-            raise ValueError("joint_reference points must be evenly spaced")
+        if self.dt_ns <= 0 or (len(offsets) > 1 and np.any(np.diff(offsets) != self.dt_ns)):
+            raise ValueError("joint_reference points must be evenly spaced in increasing time_from_start")
 
     def sample(self, stamp_ns: int) -> Reference:
         k = int(round((stamp_ns - self.t0_ns) / self.dt_ns))
@@ -141,7 +140,8 @@ class ControllerNode(Node):
         guard_parameter_updates(self, self._values, self._apply)
         self._plan: _Plan | None = None
         self._state: _State | None = None
-        self._wrenches: list[WrenchStamped | None] = [None, None]
+        #: the newest wrist wrench of each arm: (stamp ns, (fx, fy, tz))
+        self._wrenches: list[tuple[int, tuple[float, float, float]] | None] = [None, None]
         self._answered_ns = -1
         self.commands = 0
         self.law_switches = 0
@@ -167,14 +167,13 @@ class ControllerNode(Node):
     # ----------------------------------------------------------------- parameters
     def _build_law(self, values: Mapping[str, Any]) -> ControlLaw:
         shared = CaseStudyParameters.from_parameters(values)
-        laws = available_laws()
         name = values["control_law"]
-        if name not in laws:
-            raise ParameterError(f"parameter 'control_law' must be one of {', '.join(sorted(laws))}; "
-                                 f"got {name!r}")
         model = self._model or CooperativeModel.from_parameters(shared)
         self._model = model
-        law = make_law(name, model, shared.gains, control_period=shared.control_period)
+        try:
+            law = make_law(name, model, shared.gains, control_period=shared.control_period)
+        except UnknownLawError as exc:
+            raise ParameterError(f"parameter 'control_law': {exc}") from None
         # One evaluation now, at the initial configuration: compiles the law's kernels
         # before the first state arrives (a first-call compile of a second or more would
         # make a lock-step simulator time out) and rejects a law that cannot run.
@@ -192,24 +191,34 @@ class ControllerNode(Node):
         return law
 
     def _subscribe_wrenches(self, law: ControlLaw) -> None:
-        """Wrist wrenches are only taken (and paid for) while a law uses them."""
+        """Wrist wrenches are only taken (and paid for) while a law uses them, as CDR
+        bytes (~2 us each instead of ~50 us to deserialize)."""
         if law.uses_tip_wrenches and not self._wrench_subscriptions:
             self._wrench_subscriptions = [
                 self.create_subscription(WrenchStamped, f"arm{j + 1}/tip_wrench",
-                                         lambda msg, j=j: self._on_wrench(j, msg), self._reliable)
+                                         lambda data, j=j: self._on_wrench(j, data), self._reliable,
+                                         raw=True)
                 for j in (0, 1)]
+        elif not law.uses_tip_wrenches and self._wrench_subscriptions:
+            for subscription in self._wrench_subscriptions:
+                self.destroy_subscription(subscription)
+            self._wrench_subscriptions, self._wrenches = [], [None, None]
 
     def _apply(self, candidate: Mapping[str, Any]) -> None:
         duration = require_scalar(candidate, "soft_start_time")
         threshold = require_scalar(candidate, "soft_start_threshold", nonnegative=True)
         law = self._build_law(candidate)
         self._soft.duration, self._soft.threshold = duration, threshold
-        law.reset()
         self._subscribe_wrenches(law)
         if law.name != self._law.name:
             self.law_switches += 1
             self.get_logger().info(f"control law switched: {self._law.name} -> {law.name}")
         self._law = law
+
+    @property
+    def has_reference(self) -> bool:
+        """Whether a valid ``joint_reference`` has been received."""
+        return self._plan is not None
 
     @property
     def law(self) -> ControlLaw:
@@ -231,27 +240,35 @@ class ControllerNode(Node):
             stamp_ns, names, q, qd, effort = self._codec.decode(data)
         except (ValueError, IndexError, UnicodeDecodeError, struct.error):
             names, q, qd = [], (), ()
-        if tuple(names) != JOINT_NAMES or len(q) != n or len(qd) != n:
+        if (tuple(names) != JOINT_NAMES or len(q) != n or len(qd) != n
+                or not (np.isfinite(q).all() and np.isfinite(qd).all())):
             self.rejected_states += 1
             if self._warn.ready():
-                self.get_logger().warning("joint_states with unexpected names or sizes ignored")
+                self.get_logger().warning("joint_states with unexpected names, sizes or non-finite "
+                                          "values ignored")
             return
         # native, writable copies: the law's kernels are compiled for those
         self._state = _State(stamp_ns, np.array(q, dtype=float), np.array(qd, dtype=float),
                              np.array(effort, dtype=float))
         self._answer()
 
-    def _on_wrench(self, index: int, msg: WrenchStamped) -> None:
-        self._wrenches[index] = msg
+    def _on_wrench(self, index: int, data: bytes) -> None:
+        try:
+            stamp_ns, (fx, fy, _, _, _, tz) = cdr.wrench_stamped(data)
+        except (ValueError, IndexError, UnicodeDecodeError, struct.error):
+            if self._warn.ready():
+                self.get_logger().warning(f"malformed arm{index + 1}/tip_wrench ignored")
+            return
+        self._wrenches[index] = (stamp_ns, (fx, fy, tz))
         if self._mode == "lock_step" and self._law.uses_tip_wrenches:
             self._answer()
 
     # --------------------------------------------------------------------- control
     def _tip_wrenches(self, stamp_ns: int) -> np.ndarray | None:
         """Both wrist wrenches if they are stamped like the state, else None."""
-        if any(w is None or _stamp_ns(w.header.stamp) != stamp_ns for w in self._wrenches):
+        if any(w is None or w[0] != stamp_ns for w in self._wrenches):
             return None
-        return np.array([[w.wrench.force.x, w.wrench.force.y, w.wrench.torque.z] for w in self._wrenches])
+        return np.array([w[1] for w in self._wrenches])
 
     def _answer(self) -> None:
         """Compute and publish the command for the newest state, once per state."""
@@ -261,15 +278,11 @@ class ControllerNode(Node):
         stamp_ns = state.stamp_ns
         if stamp_ns == self._answered_ns:
             return
-        wrenches = self._tip_wrenches(stamp_ns)
-        if law.uses_tip_wrenches and wrenches is None:
-            if self._mode == "lock_step":
-                return  # wait for the wrenches of this state
+        wrenches = self._tip_wrenches(stamp_ns) if law.uses_tip_wrenches else None
+        if law.uses_tip_wrenches and wrenches is None and self._mode == "lock_step":
+            return  # wait for the wrenches of this state
         started = time.perf_counter()
         q, qd = state.q, state.qd
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
-            self.rejected_states += 1
-            return
         reference = plan.sample(stamp_ns)
         t = stamp_ns * 1e-9
         if not self._soft.active and not self._in_control(state) and self._soft.engage(t, q, reference):

@@ -35,8 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from coop_model.cooperative import CooperativeModel
-from coop_model.kinetostatics import (grasp_matrix_pinv, internal_basis,
-                                      object_pose_through_arm, reported_jacobian, wrap_angle)
+from coop_model.kinetostatics import object_pose_through_arm, reported_jacobian, wrap_angle
 from coop_model.planar_arm import forward_kinematics, tip_jacobian, tip_jdot_qd
 from numba import njit
 from coop_model.trajectory import QuinticSegment
@@ -47,7 +46,6 @@ __all__ = [
     "ClikPlanner",
     "SINGULARITY_THRESHOLD",
     "absolute_relative",
-    "task_jacobian",
 ]
 
 #: |sin q_2| below which an arm counts as singular (see the module docstring).
@@ -73,10 +71,6 @@ class JointTrajectory:
 
     def __len__(self) -> int:
         return int(self.t.size)
-
-
-def _wrap(angle):
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 # -- compiled kernels: the CLIK law over flat arrays (two 3-link arms) ------------------
@@ -171,18 +165,10 @@ def absolute_relative(model: CooperativeModel, q: np.ndarray) -> tuple[np.ndarra
     """(x_a, x_r) of ``q``: absolute and relative object pose (angles wrapped)."""
     xo = model.object_poses(q)
     x_r = xo[0] - xo[1]
-    x_r[2] = _wrap(x_r[2])
+    x_r[2] = wrap_angle(x_r[2])
     x_a = xo[1] + 0.5 * x_r
-    x_a[2] = _wrap(x_a[2])
+    x_a[2] = wrap_angle(x_a[2])
     return x_a, x_r
-
-
-_TASK_MAP = np.vstack([grasp_matrix_pinv().T, internal_basis().T])   # [W^+T; V^T]
-
-
-def task_jacobian(model: CooperativeModel, q: np.ndarray) -> np.ndarray:
-    """A(q) = [W^+T J(q); V^T J(q)] (6 x 6): qd to (xd_a, xd_r)."""
-    return _TASK_MAP @ model.jacobian(q)
 
 
 class ClikPlanner:

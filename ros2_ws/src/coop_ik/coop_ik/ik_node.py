@@ -38,6 +38,8 @@ from .clik import ClikPlanner, IkError, JointTrajectory
 __all__ = ["IkNode", "REFERENCE_QOS", "trajectory_to_msg", "splice", "main"]
 
 #: QoS of ``joint_reference`` (architecture.md): a late subscriber gets the plan.
+#: a goal may start at most this long [s] after the current reference ends (or now)
+MAX_GOAL_LEAD = 60.0
 REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -148,16 +150,22 @@ class IkNode(Node):
             if not np.all(np.isfinite(goal)):
                 raise ValueError(f"goal must be finite, got {goal.tolist()}")
             stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            start = max(stamp, float(self.plan.t[-1]), self.get_clock().now().nanoseconds * 1e-9)
+            earliest = max(float(self.plan.t[-1]), self.get_clock().now().nanoseconds * 1e-9)
+            if stamp > earliest + MAX_GOAL_LEAD:
+                raise ValueError(f"goal stamped {stamp:.3f} s, more than {MAX_GOAL_LEAD} s after the "
+                                 f"current reference ends and the clock ({earliest:.3f} s): a wall-clock "
+                                 f"stamp on a simulated-time graph?")
+            start = max(stamp, earliest)
             start = float(self.plan.t[-1]) + self._shared.control_period * math.ceil(
                 (start - float(self.plan.t[-1])) / self._shared.control_period - 1e-9)
             plan = self._planner.plan(self.plan.q[-1], goal, self._values["duration"], t0=start,
                                       hold=self._values["hold"], start_pose=self.plan.object_pose[-1])
+            spliced = splice(self.plan, plan, self.get_clock().now().nanoseconds * 1e-9)
         except (IkError, ValueError) as exc:
             self.rejected_goals += 1
             self.get_logger().error(f"goal rejected, previous reference kept: {exc}")
             return
-        self._publish(splice(self.plan, plan, self.get_clock().now().nanoseconds * 1e-9))
+        self._publish(spliced)
 
 
 def main(args: list[str] | None = None) -> int:

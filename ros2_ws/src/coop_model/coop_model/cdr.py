@@ -17,12 +17,12 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["stamp_ns", "pose_stamped", "wrench_stamped", "vector3_stamped", "joint_state",
-           "joint_trajectory", "clock_ns", "JointStateCodec"]
+__all__ = ["stamp_ns", "pose_stamped", "wrench_stamped", "joint_state", "joint_trajectory",
+           "JointStateCodec"]
 
 _ORDER = {0: ">", 1: "<", 2: ">", 3: "<"}
 _LE = {"I": struct.Struct("<I"), "iI": struct.Struct("<iI"), "7d": struct.Struct("<7d"),
-       "6d": struct.Struct("<6d"), "3d": struct.Struct("<3d")}
+       "6d": struct.Struct("<6d")}
 
 
 def _structs(data: bytes) -> dict[str, struct.Struct]:
@@ -52,11 +52,6 @@ def stamp_ns(data: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
-def clock_ns(data: bytes) -> int:
-    """rosgraph_msgs/Clock.clock in ns."""
-    return stamp_ns(data)
-
-
 def pose_stamped(data: bytes) -> tuple[int, tuple[float, ...]]:
     """(stamp ns, (px, py, pz, qx, qy, qz, qw)) of geometry_msgs/PoseStamped."""
     s = _structs(data)
@@ -70,13 +65,6 @@ def wrench_stamped(data: bytes) -> tuple[int, tuple[float, ...]]:
     s = _structs(data)
     stamp, pos = _header(data, s)
     return stamp, s["6d"].unpack_from(data, _align(pos, 8))
-
-
-def vector3_stamped(data: bytes) -> tuple[int, tuple[float, ...]]:
-    """(stamp ns, (x, y, z)) of geometry_msgs/Vector3Stamped."""
-    s = _structs(data)
-    stamp, pos = _header(data, s)
-    return stamp, s["3d"].unpack_from(data, _align(pos, 8))
 
 
 class _Cursor:
@@ -175,9 +163,10 @@ class JointStateCodec:
         padding: set[int] = set()
         out = bytearray(b"\x00\x01\x00\x00") + bytes(8)          # encapsulation, stamp
         self._string(out, frame_id, padding)
-        self._uint32(out, len(self.names), padding)
-        for name in self.names:
-            self._string(out, name, padding)
+        self._pad(out, 4, padding)
+        block, block_padding = self.names_block()
+        padding.update(len(out) + i for i in block_padding)
+        out.extend(block)
         self._prefix = bytes(out)
         # frame and names, after the stamp, as one integer; padding bytes masked out
         self._mask = int.from_bytes(bytes(0 if i in padding else 0xFF

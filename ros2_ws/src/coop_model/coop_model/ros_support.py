@@ -223,6 +223,10 @@ class PolledSubscription:
     """
 
     def __init__(self, owner: Node, msg_type: type, topic: str, qos, suffix: str) -> None:
+        from rclpy.qos import HistoryPolicy
+        if qos.history != HistoryPolicy.KEEP_LAST or qos.depth < 1:
+            raise ValueError(f"a polled subscription needs KEEP_LAST history with depth >= 1 "
+                             f"(its bound per read), got {qos.history.name} depth {qos.depth}")
         resolved = owner.resolve_topic_name(topic)
         # no services on a node that never spins (a call would never be answered)
         self._node = Node(f"{owner.get_name()}_{suffix}", namespace=owner.get_namespace(),

@@ -32,7 +32,8 @@ class CommandRejected(ValueError):
     """An effort command that must not be applied; ``reason`` is one of REJECTION_REASONS.
 
     The detail is only formatted when the exception is printed: a storm of junk is
-    rejected at a few us each and logged at most once a second."""
+    rejected at a few us each and logged at most once a second.  Printing never fails:
+    a detail that cannot be formatted is replaced by the error that stopped it."""
 
     def __init__(self, reason: str, detail: Callable[[], str]) -> None:
         super().__init__(reason)
@@ -40,7 +41,11 @@ class CommandRejected(ValueError):
         self._detail = detail
 
     def __str__(self) -> str:
-        return f"{self.reason}: {self._detail()}"
+        try:
+            detail = self._detail()
+        except Exception as exc:  # the bytes were junk: say so rather than fail in a log line
+            detail = f"(not decodable: {type(exc).__name__}: {exc})"
+        return f"{self.reason}: {detail}"
 
 
 #: what :func:`_scan` finds in a serialized command
@@ -70,7 +75,9 @@ def _scan(buf: np.ndarray, names_block: np.ndarray, names_mask: np.ndarray, n: i
     size = buf.size
     if size < 24:
         return _MALFORMED, 0, 0
-    if buf[1] != 1:
+    if buf[0] != 0 or buf[1] > 1:           # not a plain CDR encapsulation
+        return _MALFORMED, 0, 0
+    if buf[1] == 0:
         return _BIG_ENDIAN, 0, 0
     sec = _u32(buf, 4)
     if sec >= 1 << 31:
@@ -140,7 +147,10 @@ class CommandGate:
         block, padding = codec.names_block()
         self._names_block = np.frombuffer(block, np.uint8)
         self._names_mask = np.array([0 if i in padding else 0xFF for i in range(len(block))], np.uint8)
-        self._last_bad: tuple[bytes, int, int] | None = None
+        self._last_bad: tuple[str, bytes, int, int, int] | None = None
+        # compile (or load) the scanner now, not on the first command
+        _scan(np.frombuffer(codec.encode(0, effort=np.zeros(len(self.joint_names))), np.uint8),
+              self._names_block, self._names_mask, len(self.joint_names))
 
     def check(self, data: bytes, oldest_ns: int, newest_ns: int,
               repeat_ns: int = -1) -> tuple[int, np.ndarray] | None:
@@ -148,18 +158,13 @@ class CommandGate:
         stamped in [oldest_ns, newest_ns] (lock-step: both the current state's
         stamp); None for a valid repeat of the command stamped ``repeat_ns`` (already
         applied; not counted); else CommandRejected (counted)."""
-        try:
-            stamp_ns, torque = self._check(data)
-            if stamp_ns == repeat_ns:
-                return None
-            if stamp_ns < oldest_ns:
-                raise CommandRejected("stale", lambda: f"stamp {stamp_ns} ns older than {oldest_ns} ns")
-            if stamp_ns > newest_ns:
-                raise CommandRejected("future", lambda: f"stamp {stamp_ns} ns later than the state {newest_ns} ns")
+        verdict, stamp_ns, torque = self._judge(data, oldest_ns, newest_ns, repeat_ns)
+        if verdict == "ok":
             return stamp_ns, torque
-        except CommandRejected as exc:
-            self.rejected[exc.reason] += 1
-            raise
+        if verdict == "repeat":
+            return None
+        self.rejected[verdict] += 1
+        raise self._rejection(verdict, data, stamp_ns, oldest_ns, newest_ns)
 
     def newest_valid(self, messages: Sequence[bytes], oldest_ns: int, newest_ns: int,
                      repeat_ns: int = -1) -> tuple[int, int, np.ndarray] | None:
@@ -167,73 +172,67 @@ class CommandGate:
         stamp ns, torque), or None.  Each message is judged and counted as
         :meth:`check` would, without raising: a storm's junk costs a scan (~1 us) and a
         count each (:meth:`last_rejection` describes the newest one, for a log line)."""
-        n, best = len(self.joint_names), None
+        best = None
         for index, data in enumerate(messages):
-            code, stamp_ns, detail = _scan(np.frombuffer(data, np.uint8), self._names_block, self._names_mask, n)
-            if code == _BIG_ENDIAN:         # rare: the slow way
-                try:
-                    checked = self.check(data, oldest_ns, newest_ns, repeat_ns)
-                except CommandRejected:
-                    self._last_bad = (data, oldest_ns, newest_ns)
-                    continue
-                if checked is not None:
-                    best = (index, *checked)
-                continue
-            reason = _REASONS.get(code)
-            if reason is None and stamp_ns != repeat_ns:
-                reason = "stale" if stamp_ns < oldest_ns else "future" if stamp_ns > newest_ns else None
-                if reason is None:
-                    best = (index, stamp_ns, np.frombuffer(data, "<f8", n, detail).astype(float))
-                    continue
-            if reason is not None:
-                self.rejected[reason] += 1
-                self._last_bad = (data, oldest_ns, newest_ns)
+            verdict, stamp_ns, torque = self._judge(data, oldest_ns, newest_ns, repeat_ns)
+            if verdict == "ok":
+                best = (index, stamp_ns, torque)
+            elif verdict != "repeat":
+                self.rejected[verdict] += 1
+                self._last_bad = (verdict, data, stamp_ns, oldest_ns, newest_ns)
         return best
 
     def last_rejection(self) -> CommandRejected | None:
         """The newest command :meth:`newest_valid` rejected, as the CommandRejected
-        :meth:`check` raises for it (not counted again), or None."""
-        if self._last_bad is None:
-            return None
-        data, oldest_ns, newest_ns = self._last_bad
-        try:
-            CommandGate(self.joint_names).check(data, oldest_ns, newest_ns)
-        except CommandRejected as exc:
-            return exc
-        return None
+        :meth:`check` raises for it, or None."""
+        return None if self._last_bad is None else self._rejection(*self._last_bad)
 
-    def _check(self, data: bytes) -> tuple[int, np.ndarray]:
-        """(stamp ns, torque) of a well-formed command (names, size, finite), else
-        CommandRejected."""
+    def _judge(self, data: bytes, oldest_ns: int, newest_ns: int,
+               repeat_ns: int) -> tuple[str, int, np.ndarray | None]:
+        """("ok", stamp, torque), ("repeat", stamp, None) or (a rejection reason,
+        stamp, None): names, size and finiteness first, then the stamp."""
         n = len(self.joint_names)
         code, stamp_ns, detail = _scan(np.frombuffer(data, np.uint8), self._names_block, self._names_mask, n)
-        if code == _BIG_ENDIAN:             # rare: decoded the slow way, then the same checks
-            return self._check_decoded(data)
-        if code == _MALFORMED:
-            raise CommandRejected("malformed", lambda: f"{len(data)} bytes that are not a JointState")
-        if code == _NAMES:
-            raise CommandRejected("joint_names", lambda: f"expected {list(self.joint_names)}, "
-                                                         f"got {cdr.joint_state(data)[1]}")
-        if code == _SIZE:
-            raise CommandRejected("size", lambda: f"expected {n} efforts, got {detail}")
-        torque = np.frombuffer(data, "<f8", n, detail).astype(float)
-        if code == _NON_FINITE:
-            raise CommandRejected("non_finite", lambda: f"efforts {torque.tolist()}")
-        return stamp_ns, torque
+        torque = None
+        if code == _BIG_ENDIAN:             # rare: decoded the slow way
+            reason, stamp_ns, torque = self._judge_decoded(data)
+        else:
+            reason = _REASONS.get(code)
+            if reason is None:
+                torque = np.frombuffer(data, "<f8", n, detail).astype(float)
+        if reason is None:
+            if stamp_ns == repeat_ns:
+                return "repeat", stamp_ns, None
+            reason = "stale" if stamp_ns < oldest_ns else "future" if stamp_ns > newest_ns else None
+        return (reason, stamp_ns, None) if reason else ("ok", stamp_ns, torque)
 
-    def _check_decoded(self, data: bytes) -> tuple[int, np.ndarray]:
+    def _judge_decoded(self, data: bytes) -> tuple[str | None, int, np.ndarray | None]:
+        """(reason or None, stamp, torque) of a command read by the generic decoder."""
         try:
             stamp_ns, names, _, _, efforts = cdr.joint_state(data)
         except (ValueError, IndexError, UnicodeDecodeError, struct.error):
-            raise CommandRejected("malformed", lambda: f"{len(data)} bytes that are not a JointState") from None
-        if tuple(names) != self.joint_names:
-            raise CommandRejected("joint_names", lambda: f"expected {list(self.joint_names)}, got {names}")
+            return "malformed", 0, None
         torque = np.asarray(efforts, dtype=float)
+        if tuple(names) != self.joint_names:
+            return "joint_names", stamp_ns, None
         if torque.shape != (len(self.joint_names),):
-            raise CommandRejected("size", lambda: f"expected {len(self.joint_names)} efforts, got {torque.size}")
+            return "size", stamp_ns, None
         if not np.isfinite(torque).all():
-            raise CommandRejected("non_finite", lambda: f"efforts {torque.tolist()}")
-        return stamp_ns, torque
+            return "non_finite", stamp_ns, None
+        return None, stamp_ns, torque
+
+    def _rejection(self, reason: str, data: bytes, stamp_ns: int, oldest_ns: int,
+                   newest_ns: int) -> CommandRejected:
+        """The exception for a rejected command; its detail is decoded when printed."""
+        details = {
+            "malformed": lambda: f"{len(data)} bytes that are not a JointState",
+            "joint_names": lambda: f"expected {list(self.joint_names)}, got {cdr.joint_state(data)[1]}",
+            "size": lambda: f"expected {len(self.joint_names)} efforts, got {cdr.joint_state(data)[4].size}",
+            "non_finite": lambda: f"efforts {cdr.joint_state(data)[4].tolist()}",
+            "stale": lambda: f"stamp {stamp_ns} ns older than {oldest_ns} ns",
+            "future": lambda: f"stamp {stamp_ns} ns later than the state {newest_ns} ns",
+        }
+        return CommandRejected(reason, details[reason])
 
 
 @dataclass
@@ -260,7 +259,12 @@ class Fallback:
         self.missed += 1
         hold = (self.last_command is not None and not force_brake
                 and t - self.last_command_time <= self.hold_timeout)
-        self.braking = not hold
         if hold:
+            self.braking = False
             return self.last_command
-        return gravity_torque() - self.brake_damping * qd
+        return self.brake(qd, gravity_torque())
+
+    def brake(self, qd: np.ndarray, gravity_torque: np.ndarray) -> np.ndarray:
+        """The braking torque ``tau_g(q) - B qd`` (not a missed command by itself)."""
+        self.braking = True
+        return gravity_torque - self.brake_damping * qd

@@ -138,14 +138,13 @@ class SimNode(Node):
         except ValueError as exc:
             raise ParameterError(f"parameter 'initial.object_pose' with 'true_radius' "
                                  f"{config.true_radius}: {exc}") from None
-        # compile the kernels now (a first step, the wrenches, on a scratch copy; the
-        # command gate's scanner): a compile inside the lock-step loop would look like
-        # a missing command
+        # compile the kernels now (a first step, then the wrenches, on a scratch copy;
+        # the command gate compiles its own): a compile inside the lock-step loop would
+        # look like a missing command
         scratch = ClosedChainSimulator.assembled(model, config.shared.initial_object_pose)
         scratch.step(np.zeros(model.n_joints), config.shared.control_period)
         scratch.outputs
         self._codec = cdr.JointStateCodec(JOINT_NAMES)   # joint_states out
-        CommandGate(JOINT_NAMES).check(self._codec.encode(0, effort=np.zeros(model.n_joints)), 0, 0)
         self._period_ns = int(round(config.shared.control_period * 1e9))
         self._step = 0
         self._gate = CommandGate(JOINT_NAMES)
@@ -157,8 +156,6 @@ class SimNode(Node):
         self._saturation_steps = 0
         self._fresh_steps = 0
         self._last_applied_ns = -1
-        self._pending: np.ndarray | None = None     # real time: newest valid command
-        self._pending_ns = -1
         self._published_ns = -1
         self._published_wall_ns: dict[int, int] = {}   # real time: state stamp -> wall time sent
         self._round_trip_us = RollingSamples(1000)
@@ -280,22 +277,23 @@ class SimNode(Node):
             self._last_applied_ns = stamp_ns
             self._advance(torque, fresh=True)
 
-    def _take_commands(self, items: list[tuple[bytes, Mapping[str, int]]]) -> None:
-        """Real time: the commands that came since the last tick; the newest valid one
-        answering a state newer than the last applied command is kept for this step."""
+    def _take_commands(self, items: list[tuple[bytes, Mapping[str, int]]]) -> tuple[int, np.ndarray] | None:
+        """Real time: (stamp ns, torque) of the newest valid command among those that
+        came since the last tick, answering a state newer than the last applied
+        command, or None."""
         rejected = sum(self._gate.rejected.values())
         found = self._gate.newest_valid([data for data, _ in items], self._last_applied_ns + 1,
                                         self._published_ns, repeat_ns=self._last_applied_ns)
         if sum(self._gate.rejected.values()) > rejected and self._warn.ready():
             self.get_logger().warning(f"rejected effort command: {self._gate.last_rejection()}")
         if found is None:
-            return
+            return None
         index, stamp_ns, torque = found
         self._fallback.accept(torque, self._sim.t)
-        self._pending, self._pending_ns = torque, stamp_ns
         sent_ns = self._published_wall_ns.get(stamp_ns)
         if sent_ns is not None:
             self._round_trip_us.append((items[index][1]["received_timestamp"] - sent_ns) * 1e-3)
+        return stamp_ns, torque
 
     def _lock_step_watchdog(self) -> None:
         if not self._running or self._finished:
@@ -308,26 +306,26 @@ class SimNode(Node):
         items = self._inbox.take_all()
         if not self._running or self._finished:
             return
-        if items:
-            self._take_commands(items)
-        if self._pending is not None and self._pending_ns > self._last_applied_ns:
-            self._last_applied_ns = self._pending_ns
-            self._advance(self._pending, fresh=True)
+        command = self._take_commands(items) if items else None
+        if command is not None:
+            self._last_applied_ns, torque = command
+            self._advance(torque, fresh=True)
         else:
             self._advance(self._fallback_torque(), fresh=False)
         self._tick_us.append((time.perf_counter() - started) * 1e6)
 
-    def _fallback_torque(self, force_brake: bool = False) -> np.ndarray:
+    def _fallback_torque(self) -> np.ndarray:
+        """No fresh command: the fallback (a missed command; braking under an emergency stop)."""
         state = self._sim.state
         return self._fallback.torque(self._sim.t, state.qd,
                                      lambda: self._sim.model.gravity_compensation(state.q),
-                                     force_brake=force_brake or self._estop)
+                                     force_brake=self._estop)
 
     def _advance(self, torque: np.ndarray, fresh: bool) -> None:
         """Apply ``torque`` (limited) for one period, step, publish the new state."""
-        if self._estop and fresh:
-            torque = self._fallback_torque(force_brake=True)
-            self._fallback.missed -= 1  # braking on demand is not a missed command
+        if self._estop and fresh:       # braking on demand: the command came, it is not missed
+            state = self._sim.state
+            torque = self._fallback.brake(state.qd, self._sim.model.gravity_compensation(state.q))
         limit = self._config.effort_limit
         self._saturated = np.abs(torque) > limit
         if self._saturated.any():

@@ -1,0 +1,23 @@
+"""Stopping the node processes a runner, a benchmark or a test started."""
+from __future__ import annotations
+
+import signal
+import subprocess
+from typing import Iterable
+
+__all__ = ["stop_processes"]
+
+
+def stop_processes(processes: Iterable[subprocess.Popen], timeout: float = 10.0) -> None:
+    """SIGINT each process still running (the nodes' clean shutdown), then SIGKILL
+    those not gone after ``timeout`` seconds, and reap them."""
+    processes = list(processes)
+    for process in processes:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    for process in processes:
+        try:
+            process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=5)
