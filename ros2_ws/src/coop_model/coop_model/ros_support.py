@@ -39,7 +39,7 @@ from rclpy.signals import SignalHandlerOptions
 from .parameters import ParameterError, default_parameter_file, load_parameter_file
 
 __all__ = ["ParameterSpec", "SHARED_PARAMETERS", "declare_parameters", "guard_parameter_updates",
-           "run_node", "make_executor", "spin_until", "Throttle", "DiagnosticsMessage",
+           "run_node", "make_executor", "Rejections", "spin_until", "Throttle", "DiagnosticsMessage",
            "PolledSubscription"]
 
 _TYPES = {
@@ -131,15 +131,30 @@ def declare_parameters(node: Node, specs: Iterable[ParameterSpec], section: str)
     return values
 
 
+class Rejections:
+    """Counts of refused inputs of one kind (parameter changes, references, goals) and
+    the newest reason, for a node's ``diagnostics``."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.last = ""
+
+    def add(self, reason: str) -> None:
+        self.count += 1
+        self.last = reason
+
+
 def guard_parameter_updates(node: Node, values: dict[str, Any],
-                            apply: Callable[[Mapping[str, Any]], None]) -> None:
+                            apply: Callable[[Mapping[str, Any]], None]) -> Rejections:
     """Validate run-time parameter changes before they take effect.
 
     ``apply(candidate)`` gets every current value with the requested changes on top;
     it must raise ParameterError/ValueError without side effects when the candidate is
     bad, else adopt it.  A rejected change is logged and reported back to the caller
-    (``ros2 param set`` prints the reason); nothing changes.
+    (``ros2 param set`` prints the reason); nothing changes.  Returns the count of
+    rejected changes (for the node's diagnostics).
     """
+    rejections = Rejections()
 
     def on_set(parameters: Sequence[rclpy.parameter.Parameter]) -> SetParametersResult:
         known = [p for p in parameters if p.name in values]
@@ -154,6 +169,7 @@ def guard_parameter_updates(node: Node, values: dict[str, Any],
             apply(candidate)
         except (ParameterError, ValueError) as exc:
             node.get_logger().warning(f"rejected parameter change: {exc}")
+            rejections.add(str(exc))
             return SetParametersResult(successful=False, reason=str(exc))
         values.update(candidate)
         for parameter in known:
@@ -161,6 +177,7 @@ def guard_parameter_updates(node: Node, values: dict[str, Any],
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
+    return rejections
 
 
 class DiagnosticsMessage:
@@ -272,7 +289,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, shut down cleanly.
 
     Returns 0 on a clean exit, 1 when the node cannot start (e.g. a bad parameter:
-    the message names it).
+    the message names it); a node that sets its attribute ``exit_code`` (not None)
+    ends the process with that status.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stopping = threading.Event()
@@ -290,10 +308,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         # in ~40 ms (40 missed 1 kHz periods), after the freeze it costs ~0
         gc.freeze()
         try:
-            spin_until(executor, stopping.is_set)
+            spin_until(executor, lambda: stopping.is_set() or getattr(node, "exit_code", None) is not None)
         finally:
             executor.remove_node(node)
             node.destroy_node()
     finally:
         rclpy.try_shutdown()
-    return 0
+    return int(getattr(node, "exit_code", None) or 0)
