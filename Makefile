@@ -21,7 +21,7 @@ $(STAMP): requirements.txt requirements-dev.txt $(PACKAGE_FILES)
 	touch $@
 
 case-study: setup
-	$(VENV)/bin/case_study all --bags bags
+	$(VENV)/bin/case_study all --bags bags --force
 
 test: setup
 	$(PY) -m pytest

@@ -22,6 +22,11 @@ __all__ = [
     "ParameterError",
     "default_parameter_file",
     "load_parameter_file",
+    "read_parameter_document",
+    "check_parameter_file",
+    "node_sections",
+    "split_ros_arguments",
+    "CommandLineParameters",
     "require_scalar",
     "require_vector",
     "require_choice",
@@ -62,35 +67,183 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def load_parameter_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
-    """Read a ROS 2 parameter file: the ``/**`` section merged with ``node_name``'s.
+def read_parameter_document(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Every section of a ROS 2 parameter file, flattened: {section: {name: value}}.
 
-    Returns the flattened parameters.  A missing or unreadable file, a file that is
-    not such a mapping, or a section without ``ros__parameters`` is a ParameterError.
+    A missing or unreadable file, a file that is not a mapping of sections, or a
+    section without a ``ros__parameters`` mapping is a ParameterError naming the file.
     """
     path = Path(path)
     try:
         document = yaml.safe_load(path.read_text())
     except OSError as exc:
         raise ParameterError(f"parameter file {path}: cannot read it ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"parameter file {path}: not valid YAML ({exc})") from exc
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ParameterError(f"parameter file {path}: not valid YAML ({first})") from exc
     if not isinstance(document, Mapping):
         raise ParameterError(f"parameter file {path}: expected a mapping of node sections, "
                              f"got {type(document).__name__}")
-    sections = ["/**"]
-    if node_name:
-        sections += [node_name.lstrip("/"), "/" + node_name.lstrip("/")]
-    merged: dict[str, Any] = {}
-    for section in sections:
-        if section not in document:
-            continue
-        body = document[section]
+    sections: dict[str, dict[str, Any]] = {}
+    for section, body in document.items():
         if not isinstance(body, Mapping) or not isinstance(body.get("ros__parameters"), Mapping):
             raise ParameterError(f"parameter file {path}: section '{section}' has no "
                                  f"'ros__parameters' mapping")
-        merged.update(_flatten(body["ros__parameters"]))
+        extra = sorted(str(k) for k in body if k != "ros__parameters")
+        if extra:
+            raise ParameterError(f"parameter file {path}: section '{section}' holds "
+                                 f"{', '.join(map(repr, extra))} beside 'ros__parameters'")
+        sections[str(section)] = _flatten(body["ros__parameters"])
+    return sections
+
+
+def node_sections(node_name: str, namespace: str = "/") -> tuple[str, ...]:
+    """The sections of a parameter file that apply to a node, least specific first:
+    ``/**``, then its name, then its fully qualified name (ROS 2 wildcard rules)."""
+    name = node_name.lstrip("/")
+    namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return tuple(dict.fromkeys(("/**", "/**/" + name, name, "/" + name, f"{namespace}/{name}")))
+
+
+def load_parameter_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
+    """Read a ROS 2 parameter file: the ``/**`` section merged with ``node_name``'s
+    (the node's own section wins where a key is repeated).  Returns the flattened
+    parameters; errors as :func:`read_parameter_document`."""
+    sections = read_parameter_document(path)
+    merged: dict[str, Any] = {}
+    for section in node_sections(node_name) if node_name else ("/**",):
+        merged.update(sections.get(section, {}))
     return merged
+
+
+#: parameters rclpy declares on every node (allowed in any parameter file)
+ROS_BUILTIN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def check_parameter_file(path: str | Path, reference: str | Path | None = None,
+                         node_name: str | None = None, namespace: str = "/") -> None:
+    """Refuse a parameter file with sections or keys the project does not know.
+
+    Known are the sections and keys of ``reference`` (the shipped file: it holds every
+    parameter of every node), the sections of ``node_name`` (a renamed node), ROS's
+    own parameters and ``qos_overrides.*``.  A key of a node's section may be any
+    shared or own parameter; a key of ``/**`` any parameter of any node.  The error
+    names every unknown key and suggests the nearest known one.
+    """
+    known = read_parameter_document(reference or default_parameter_file())
+    everything = set().union(*known.values()) | set(ROS_BUILTIN_PARAMETERS)
+    shared = set(known.get("/**", {})) | set(ROS_BUILTIN_PARAMETERS)
+    own = set(node_sections(node_name, namespace)) if node_name else set()
+    problems: list[str] = []
+    for section, values in read_parameter_document(path).items():
+        bare = section.lstrip("/")
+        if section == "/**" or section in own:
+            allowed = everything
+        elif bare in known or section in known:
+            allowed = shared | set(known.get(bare, known.get(section, {})))
+        else:
+            problems.append(f"unknown section '{section}'{_suggest(section, known)}")
+            continue
+        for key in values:
+            if key not in allowed and not key.startswith("qos_overrides."):
+                problems.append(f"unknown parameter '{key}' in section '{section}'"
+                                f"{_suggest(key, allowed)}")
+    if problems:
+        raise ParameterError(f"parameter file {path}: " + "; ".join(problems))
+
+
+def _suggest(name: str, known) -> str:
+    import difflib
+    close = difflib.get_close_matches(name, sorted(map(str, known)), n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+@dataclass(frozen=True)
+class CommandLineParameters:
+    """The parameter sources of a node's command line, in command-line order: files
+    (``--params-file FILE``) and single values (``-p name:=value``, the value read as
+    YAML, as ROS 2 does).  The ROS 2 rule applies: a later source wins, whatever its
+    section; so ``--params-file F -p x:=1`` takes 1 for x even if F's node section
+    sets it."""
+
+    sources: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def files(self) -> list[Path]:
+        return [value for kind, value in self.sources if kind == "file"]
+
+    def resolve(self, node_name: str, namespace: str = "/") -> dict[str, tuple[Any, str]]:
+        """The values the command line sets for this node (flattened names), each with
+        where it came from (``parameter file F`` or ``-p``)."""
+        sections = node_sections(node_name, namespace)
+        values: dict[str, tuple[Any, str]] = {}
+        for kind, value in self.sources:
+            if kind == "file":
+                document = read_parameter_document(value)
+                for section in sections:
+                    values.update({name: (item, f"parameter file {value}")
+                                   for name, item in document.get(section, {}).items()})
+            else:
+                name, item = value
+                values[name] = (item, "-p")
+        return values
+
+
+#: ``--ros-args`` flags that take a value, besides the parameter ones
+_ROS_FLAGS_WITH_VALUE = ("-r", "--remap", "-e", "--enclave", "--log-level", "--log-config-file",
+                         "--log-file-name")
+
+
+def split_ros_arguments(argv: list[str]) -> tuple[list[str], CommandLineParameters]:
+    """``argv`` without its parameter arguments, and those parameters.
+
+    The project resolves ``--params-file`` and ``-p`` itself (rcl merges them with a
+    node's section beating a later ``-p``); every other ROS argument is left for rcl,
+    which refuses what it does not know.  A flag without its value, a ``-p`` that is
+    not ``name:=value`` or a value that is not YAML is a ParameterError.
+    """
+    rest: list[str] = []
+    sources: list[tuple[str, Any]] = []
+    in_ros = False
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--ros-args":
+            in_ros = True
+            rest.append(arg)
+        elif in_ros and arg == "--":
+            in_ros = False
+            rest.append(arg)
+        elif in_ros and arg in ("-p", "--param", "--params-file"):
+            if i + 1 >= len(argv) or argv[i + 1] in ("--", "--ros-args"):
+                raise ParameterError(f"{arg} needs a value ({'FILE' if arg == '--params-file' else 'name:=value'})")
+            value = argv[i + 1]
+            i += 1
+            if arg == "--params-file":
+                sources.append(("file", Path(value)))
+            else:
+                sources.append(("param", _parse_assignment(value)))
+        else:
+            if in_ros and arg in _ROS_FLAGS_WITH_VALUE and i + 1 < len(argv):
+                rest.append(arg)
+                i += 1
+                arg = argv[i]
+            rest.append(arg)
+        i += 1
+    return rest, CommandLineParameters(tuple(sources))
+
+
+def _parse_assignment(text: str) -> tuple[str, Any]:
+    name, sep, raw = text.partition(":=")
+    if not sep or not name or any(c.isspace() for c in name):
+        raise ParameterError(f"-p {text!r}: expected name:=value")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise ParameterError(f"-p {text!r}: the value is not valid YAML") from None
+    if isinstance(value, Mapping):
+        raise ParameterError(f"-p {text!r}: a parameter value cannot be a mapping")
+    return name, value
 
 
 def _lookup(params: Mapping[str, Any], key: str) -> Any:

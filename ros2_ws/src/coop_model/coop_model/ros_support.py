@@ -27,6 +27,7 @@ import signal
 import sys
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -36,10 +37,11 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from .parameters import ParameterError, default_parameter_file, load_parameter_file
+from .parameters import (CommandLineParameters, ParameterError, check_parameter_file,
+                         default_parameter_file, load_parameter_file, split_ros_arguments)
 
 __all__ = ["ParameterSpec", "SHARED_PARAMETERS", "declare_parameters", "guard_parameter_updates",
-           "run_node", "make_executor", "Rejections", "spin_until", "Throttle", "DiagnosticsMessage",
+           "run_node", "make_executor", "Rejections", "check_values", "spin_until", "Throttle", "DiagnosticsMessage",
            "PolledSubscription"]
 
 _TYPES = {
@@ -110,25 +112,73 @@ SHARED_PARAMETERS: tuple[ParameterSpec, ...] = (
 )
 
 
-def declare_parameters(node: Node, specs: Iterable[ParameterSpec], section: str) -> dict[str, Any]:
-    """Declare ``specs`` on ``node`` with defaults from the project's parameter file
-    (its ``/**`` section and the node's own ``section``, e.g. ``coop_sim``: named by the
-    node class, so that a node renamed with ``-r __node:=...`` still finds its defaults).
+#: the command-line parameter sources of each context started by :func:`run_node`
+_COMMAND_LINES: "weakref.WeakKeyDictionary[Any, CommandLineParameters]" = weakref.WeakKeyDictionary()
 
-    Returns the values in force (file defaults, then the node's overrides).  A value of
-    the wrong type, or outside its range, is a ParameterError naming the parameter.
+
+def _coerce(spec: ParameterSpec, value: Any, source: str) -> Any:
+    """``value`` as the spec's type, or a ParameterError naming the parameter and the
+    source (an integer for a double is refused, as ROS 2 does)."""
+    if spec.kind.endswith("_array") and isinstance(value, (list, tuple)):
+        items = list(value)
+        if spec.kind == "double_array" and all(isinstance(v, float) for v in items):
+            return items
+        kinds = sorted({type(v).__name__ for v in items})
+        raise ParameterError(f"parameter '{spec.name}' ({source}) must be a list of floats, got "
+                             f"{items!r} ({' and '.join(kinds) or 'empty'}); write every value "
+                             f"with a decimal point, e.g. 25.0")
+    expected = {"double": float, "string": str, "bool": bool, "integer": int}.get(spec.kind)
+    if expected is None or type(value) is not expected:
+        raise ParameterError(f"parameter '{spec.name}' ({source}) must be a "
+                             f"{spec.kind.replace('_', ' ')}, got {value!r}")
+    return value
+
+
+def check_values(specs: Iterable[ParameterSpec], values: Mapping[str, Any], source: str) -> None:
+    """Check the types of ``values`` (from ``source``, e.g. a parameter file) against
+    ``specs`` before they are handed to a node: the same rule and message as at start."""
+    by_name = {spec.name: spec for spec in specs}
+    for name, value in values.items():
+        if name in by_name:
+            _coerce(by_name[name], value, source)
+
+
+def declare_parameters(node: Node, specs: Iterable[ParameterSpec], section: str) -> dict[str, Any]:
+    """Declare ``specs`` on ``node``, each with its descriptor.
+
+    Precedence, lowest first (the ROS 2 rule): the project's parameter file (its ``/**``
+    section and the node's own ``section``, e.g. ``coop_sim``: named by the node class,
+    so that a node renamed with ``-r __node:=...`` still finds its defaults), then the
+    command line's ``--params-file`` files and ``-p`` values in command-line order (for
+    executables started by :func:`run_node`), then ``parameter_overrides`` given to the
+    node's constructor.
+
+    Returns the values in force.  A value of the wrong type, or outside its range, is
+    a ParameterError naming the parameter.
     """
     defaults = load_parameter_file(default_parameter_file(), section)
+    command_line = _COMMAND_LINES.get(node.context)
+    given = command_line.resolve(node.get_name(), node.get_namespace()) if command_line else {}
+    if "use_sim_time" in given:
+        try:
+            node.set_parameters([rclpy.parameter.Parameter("use_sim_time",
+                                                           value=_coerce(_USE_SIM_TIME, *given["use_sim_time"]))])
+        except ParameterException as exc:
+            raise ParameterError(f"parameter 'use_sim_time': {exc}") from None
     values: dict[str, Any] = {}
     for spec in specs:
         if spec.name not in defaults:
             raise ParameterError(f"parameter '{spec.name}' is missing from {default_parameter_file()}")
+        value = _coerce(spec, *given[spec.name]) if spec.name in given else defaults[spec.name]
         try:
-            value = node.declare_parameter(spec.name, defaults[spec.name], spec.descriptor()).value
+            value = node.declare_parameter(spec.name, value, spec.descriptor()).value
         except ParameterException as exc:
             raise ParameterError(f"parameter '{spec.name}': {exc}") from None
         values[spec.name] = list(value) if spec.kind.endswith("_array") else value
     return values
+
+
+_USE_SIM_TIME = ParameterSpec("use_sim_time", "follow /clock", "bool")
 
 
 class Rejections:
@@ -285,14 +335,41 @@ def spin_until(executor, stop: Callable[[], bool], context=None, timeout: float 
         executor.spin_once(timeout_sec=timeout)
 
 
+def _one_line(exc: BaseException) -> str:
+    """An rcl error as one line (its text carries a C backtrace after the message)."""
+    text = str(exc).strip().splitlines()
+    return text[0].rstrip(",. ") if text else type(exc).__name__
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, shut down cleanly.
 
-    Returns 0 on a clean exit, 1 when the node cannot start (e.g. a bad parameter:
-    the message names it); a node that sets its attribute ``exit_code`` (not None)
-    ends the process with that status.
+    The command line's ``--params-file`` files are checked first (readable, YAML, no
+    unknown section or key) and its parameters resolved by the ROS 2 rule
+    (:func:`declare_parameters`).  Returns 0 on a clean exit, 1 when the node cannot
+    start (a bad parameter, file or ROS argument: one line names it); a node that sets
+    its attribute ``exit_code`` (not None) ends the process with that status.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    argv = list(sys.argv if args is None else args)
+    try:
+        rcl_args, command_line = split_ros_arguments(argv)
+        for path in command_line.files:
+            check_parameter_file(path)
+    except ParameterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        rclpy.init(args=rcl_args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl's UnknownROSArgsError / RCLError: bad ROS arguments
+        if type(exc).__name__ == "UnknownROSArgsError":
+            unknown = [a for a in rcl_args if a.startswith("-") and a in str(exc)]
+            print(f"error: unknown ROS argument(s) {', '.join(unknown) or _one_line(exc)} (known: "
+                  f"-p name:=value, --params-file FILE, -r from:=to, --log-level LEVEL, "
+                  f"-e ENCLAVE)", file=sys.stderr)
+        else:
+            print(f"error: bad ROS arguments: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    _COMMAND_LINES[rclpy.get_default_context()] = command_line
     stopping = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stopping.set())

@@ -1,0 +1,114 @@
+"""The runner validates all its input before it touches anything on disk or starts a
+node, never deletes or overwrites what it did not create in this run (``--force``
+replaces only its own bags and results), and judges every run: exit 0 when the run
+passed, 2 when it ran and failed its verdict, 1 on bad input; one line, no traceback."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from coop_bringup.case_study import main
+from coop_model.parameters import default_parameter_file
+
+VENV_BIN = Path(sys.executable).parent
+
+
+def case_study(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    return subprocess.run([str(VENV_BIN / "case_study"), *args], capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def one_line_error(result: subprocess.CompletedProcess, code: int = 1) -> str:
+    assert result.returncode == code, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("case_study:")]
+    assert len(lines) == 1, result.stderr
+    return lines[0]
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture()
+def tree(tmp_path) -> Path:
+    """A user's tree: B/keep/notes.txt, a sibling sub/ of B, and an older joint_space bag."""
+    (tmp_path / "B" / "keep").mkdir(parents=True)
+    (tmp_path / "B" / "keep" / "notes.txt").write_text("mine")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "data.txt").write_text("mine too")
+    bag = tmp_path / "B" / "joint_space"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (bag / "joint_space_0.mcap").write_bytes(b"\x89MCAP0\r\nold")
+    return tmp_path
+
+
+@pytest.mark.parametrize("laws", [["keep"], ["../sub"], [""], ["/ABS"], ["joint_space", "joint_space"]],
+                         ids=["user_dir", "parent", "empty", "absolute", "twice"])
+def test_all_with_a_bad_law_name_touches_nothing(tree, laws):
+    before = snapshot(tree)
+    laws = [law.replace("/ABS", str(tree / "sub")) for law in laws]
+    assert main(["all", "--bags", str(tree / "B"), "--force", "--laws", *laws]) == 1
+    assert snapshot(tree) == before
+
+
+@pytest.mark.parametrize("bad", [["--duration=-1"], ["--duration", "nan"], ["--true-radius", "inf"],
+                                 ["--params", "MALFORMED"], ["--params", "TYPO"],
+                                 ["--position-tolerance", "-1"]],
+                         ids=["negative_duration", "nan_duration", "inf_radius", "malformed_params",
+                              "typo_params", "negative_tolerance"])
+def test_all_with_a_bad_option_keeps_the_existing_bag(tree, bad):
+    (tree / "malformed.yaml").write_text("/**: [unclosed\n")
+    document = yaml.safe_load(default_parameter_file().read_text())
+    document["coop_sim"]["ros__parameters"]["duraton"] = 2.0
+    (tree / "typo.yaml").write_text(yaml.safe_dump(document))
+    bad = [b.replace("MALFORMED", str(tree / "malformed.yaml")).replace("TYPO", str(tree / "typo.yaml"))
+           for b in bad]
+    before = snapshot(tree)
+    assert main(["all", "--bags", str(tree / "B"), "--force", *bad]) == 1
+    assert snapshot(tree) == before
+
+
+def test_all_refuses_an_existing_bag_without_force_naming_it(tree):
+    before = snapshot(tree)
+    line = one_line_error(case_study("all", "--bags", str(tree / "B")))
+    assert str(tree / "B" / "joint_space") in line and "--force" in line
+    assert snapshot(tree) == before
+
+
+def test_all_never_replaces_a_directory_that_is_not_a_bag_even_with_force(tree):
+    (tree / "B" / "object_space").mkdir()
+    (tree / "B" / "object_space" / "thesis.tex").write_text("mine")
+    before = snapshot(tree)
+    line = one_line_error(case_study("all", "--bags", str(tree / "B"), "--force"))
+    assert "object_space" in line and "not a bag" in line
+    assert snapshot(tree) == before
+
+
+def test_run_refuses_to_record_into_an_existing_directory(tmp_path):
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "x.txt").write_text("mine")
+    line = one_line_error(case_study("run", "--record", str(tmp_path / "old")))
+    assert "already exists" in line
+    assert (tmp_path / "old" / "x.txt").read_text() == "mine"
+
+
+def test_run_refuses_an_unwritable_record_place_naming_it():
+    line = one_line_error(case_study("run", "--record", "/proc/coop_bag_test"))
+    assert "/proc" in line and "not a writable directory" in line
+
+
+def test_the_papers_joint_space_run_passes_its_verdict(capfd):
+    assert main(["run", "--law", "joint_space"]) == 0
+    assert capfd.readouterr().out.rstrip().endswith(": passed")
+
+
+def test_a_run_far_from_its_goal_fails_its_verdict_with_exit_2(capfd):
+    assert main(["run", "--law", "object_space", "--true-radius", "1.0"]) == 2
+    out = capfd.readouterr().out
+    assert "FAILED (" in out and "object error" in out
