@@ -5,84 +5,102 @@ For each point the closed loop of :mod:`coop_bringup.closed_loop` runs the case 
 with the simulated radius ``nominal + radius_error`` and the gains named in
 ``scaled_gains`` (default kp, k_object, kf, ki: the stiffness and force-loop gains;
 the damping K_D is kept) multiplied by the gain scale; the steady state (mean over
-the last 0.2 s) goes to one CSV row::
+the last 0.2 s) and the run's verdict (:mod:`coop_model.verdict`) go to one CSV row
+(:mod:`coop_bringup.sweep_point`: columns, ``status`` and ``verdict``)::
 
     coop_sweep --out bags/sweep                      # -10..+10 mm step 2.5, scales 0.5 1 2
     coop_sweep --out /tmp/s --laws joint_space,object_space --radius-errors=-5:5:5 \\
                --gain-scales 1 --jobs 2
 
+Every option is checked before anything is computed or written; a refused sweep
+changes nothing.  Law and gain names must be known (:data:`SCALABLE_GAINS`; a near
+miss is suggested), lists non-empty and without repeats, radius errors in
+(-nominal radius, :data:`MAX_RADIUS_ERROR_MM`] mm, gain scales in
+(0, :data:`MAX_GAIN_SCALE`], the duration in (0.2, :data:`MAX_DURATION`] s, the
+jobs in 1..:data:`MAX_JOBS`, the grid at most :data:`MAX_GRID_POINTS` points, and
+the parameter file valid.
+
+``--out`` must be new, empty, or the directory of an earlier sweep (it holds the
+marker :data:`MARKER`, the first file a sweep writes).  Anything else is refused and
+left untouched; no option writes into it.  An earlier sweep's directory is resumed:
+its cache is reused, and its ``sweep.csv``, ``summary.json`` and plots are replaced
+(each written beside, then renamed into place); nothing else in it is touched.
+Cache file names are single file names inside ``cache/``.
+
 Outputs in ``--out``: ``sweep.csv`` (:data:`CSV_FIELDS`, one row per point),
 ``internal_force.png`` and ``object_error.png`` (steady-state internal force norm
 and object error x / y / yaw against the radius error, one line per law and gain
-scale), ``summary.json`` (the slope of the internal force per mm of radius error
-near zero error, per law and scale), and ``cache/`` with one JSON file per finished
-point, keyed by law, radius error, gain scale and a hash of the parameters (the
-parameter file's shared and ``coop_ik`` sections, the duration, the scaled gains and
-:data:`SWEEP_VERSION`).  A rerun of the same grid loads them and computes nothing;
-``--force`` recomputes.  The cache does not see code changes: use ``--force`` (or
-a new ``--out``) after changing a law.
-
-Point status: ``ok`` (stable and settled); ``unsettled`` (stable, but the internal
-force still varies by more than max(1 N, 5 %) over the last 0.2 s, e.g. the slow
-mode of the object-space law on short runs); ``unstable`` (the simulator diverged
-or became singular, a non-finite value, or an object error above 1 cm in the last
-0.2 s); ``rejected`` (the law refused the scaled gains, e.g. the force loop's
-stability bound); ``error`` (any other exception, with its message; not cached, so
-a rerun retries it).  Columns ``stable`` (ok or unsettled), ``settled`` and
-``finite`` are booleans.  No status is fatal to the sweep.
+scale), ``summary.json`` (the number of points, of failed points and of each status,
+and the slope of the internal force per mm of radius error near zero error, per law
+and scale), and ``cache/`` with one JSON file per finished point, keyed by law,
+radius error, gain scale and a hash of the parameters (the parameter file's shared
+and ``coop_ik`` sections, its ``coop_sim`` effort limit, the duration, the scaled
+gains, the verdict thresholds and :data:`SWEEP_VERSION`).  A rerun of the same grid
+loads them and computes nothing; ``--force`` recomputes.  The cache does not see
+code changes: use ``--force`` (or a new ``--out``) after changing a law.  No point's
+status stops the sweep.
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import dataclasses
+import difflib
 import hashlib
 import json
 import math
+import numbers
 import os
 import re
 import sys
 import tempfile
-import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, NoReturn, Sequence
 
 import numpy as np
 
-__all__ = ["SWEEP_VERSION", "CSV_FIELDS", "SweepError", "SweepGrid", "SweepResult",
-           "parameters_hash", "run_point", "run_sweep", "internal_force_slopes",
-           "write_csv", "write_plots", "main_sweep", "main"]
+from coop_model.parameters import (CaseStudyParameters, ParameterError, check_parameter_file,
+                                   default_parameter_file, load_parameter_file)
+from coop_model.verdict import VerdictThresholds
+
+from .closed_loop import CaseStudyTask
+from .sweep_point import (CSV_FIELDS, FAILED_STATUSES, STATUSES, STEADY_SPAN, blank_row,
+                          effort_limit, point_setup, run_point)
+
+__all__ = ["SWEEP_VERSION", "CSV_FIELDS", "SCALABLE_GAINS", "MARKER", "SweepError",
+           "SweepGrid", "SweepResult", "parameters_hash", "run_point", "run_sweep",
+           "internal_force_slopes", "write_csv", "write_plots", "main_sweep", "main"]
 
 #: Bumped when the meaning of a row changes (invalidates every cache).
-SWEEP_VERSION = 1
-
-#: Columns of sweep.csv.  Forces in N, moments in N m, errors in m / rad, radius in mm.
-CSV_FIELDS = (
-    "law", "radius_error_mm", "gain_scale", "true_radius_m", "status", "stable", "settled",
-    "finite",
-    "internal_force_norm", "internal_force_normal", "internal_force_x", "internal_force_y",
-    "internal_moment", "object_error_x", "object_error_y", "object_error_yaw",
-    "arm2_tip_force_norm", "message", "wall_s", "params_hash",
-)
+SWEEP_VERSION = 2
 
 DEFAULT_RADIUS_ERRORS_MM = tuple(np.round(np.arange(-10.0, 10.0 + 1e-9, 2.5), 6).tolist())
 DEFAULT_GAIN_SCALES = (0.5, 1.0, 2.0)
 DEFAULT_SCALED_GAINS = ("kp", "k_object", "kf", "ki")
+#: the gains a scale may multiply (the anti-windup clamp and the squeeze are not gains)
+SCALABLE_GAINS = ("kp", "kd", "k_object", "kf", "ki")
 
-#: Settling thresholds of the ``stable`` flag (module docstring).
-UNSETTLED_OBJECT_ERROR = 0.01
-UNSETTLED_FORCE_ABS = 1.0
-UNSETTLED_FORCE_REL = 0.05
-STEADY_SPAN = 0.2
+#: Ranges of the options (module docstring).
+MAX_RADIUS_ERROR_MM = 1000.0
+MAX_GAIN_SCALE = 1e12
+MAX_DURATION = 60.0
+MAX_JOBS = 256
+MAX_GRID_POINTS = 100_000
+#: the most points a start:stop:step range may expand to
+MAX_RANGE_POINTS = 10_000
+
+#: The file marking a directory as a sweep's own (written first).
+MARKER = ".coop_sweep"
+OUTPUT_FILES = ("sweep.csv", "summary.json", "internal_force.png", "object_error.png")
+
 #: Smallest internal force drawn on the log-scale plot (a perfect model gives ~1e-12 N).
 LOG_FLOOR = 1e-5
 
 
 class SweepError(RuntimeError):
-    """A sweep that cannot run at all (bad grid, unwritable output directory)."""
+    """A sweep that cannot run at all (bad option, unusable output directory)."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +131,15 @@ class SweepResult:
     plots: tuple[Path, ...] = ()
     summary_path: Path | None = None
 
+    def count(self, *statuses: str) -> int:
+        """How many rows have one of ``statuses``."""
+        return sum(row["status"] in statuses for row in self.rows)
+
+    @property
+    def failed(self) -> int:
+        """Rows whose point failed its verdict, was rejected or raised."""
+        return self.count(*FAILED_STATUSES)
+
 
 # -- parameters and cache keys -----------------------------------------------------------
 
@@ -127,147 +154,195 @@ def _jsonable(value):
 def parameters_hash(params_file: str | Path, duration: float,
                     scaled_gains: Sequence[str]) -> str:
     """SHA-256 (hex) of everything a point depends on besides law, radius error and
-    gain scale: the flattened shared and ``coop_ik`` parameters, the duration, the
-    scaled gain names and :data:`SWEEP_VERSION`."""
-    from coop_model.parameters import load_parameter_file
+    gain scale: the flattened shared and ``coop_ik`` parameters, the ``coop_sim``
+    effort limit, the duration, the scaled gain names, the verdict thresholds and
+    :data:`SWEEP_VERSION`."""
     flat = load_parameter_file(params_file, "coop_ik")
+    limit = load_parameter_file(params_file, "coop_sim").get("effort_limit")
     blob = json.dumps({"params": {k: _jsonable(v) for k, v in sorted(flat.items())},
-                       "duration": float(duration), "scaled_gains": list(scaled_gains),
+                       "effort_limit": _jsonable(limit), "duration": float(duration),
+                       "scaled_gains": list(scaled_gains),
+                       "thresholds": dataclasses.asdict(VerdictThresholds()),
                        "version": SWEEP_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
 def _cache_name(law: str, dr_mm: float, scale: float, digest: str) -> str:
+    """One plain file name (no separator: it stays inside ``cache/``)."""
     safe = re.sub(r"[^A-Za-z0-9_.-]", "_", law)
     return f"{safe}__dr{dr_mm:+.6f}mm__x{scale:.6g}__{digest[:16]}.json"
 
 
-# -- one grid point (runs in a worker process) ---------------------------------------------
-
-@lru_cache(maxsize=4)
-def _setup(params_file: str, duration: float):
-    """Parameters, task and reference of a worker (planned once per process)."""
-    from coop_bringup.closed_loop import CaseStudyTask, plan_case_study
-    from coop_model.parameters import CaseStudyParameters
-    params = CaseStudyParameters.from_file(params_file)
-    task = CaseStudyTask.from_file(params_file)
-    return params, task, plan_case_study(params, duration, task)
-
-
-def _scaled(gains, names: Sequence[str], scale: float):
-    changes = {}
-    for name in names:
-        if hasattr(gains, name):
-            changes[name] = np.asarray(getattr(gains, name), dtype=float) * scale
-    return dataclasses.replace(gains, **changes)
-
-
-def _summarise(run, row: dict[str, Any]) -> dict[str, Any]:
-    window = run.window(run.t[-1] - STEADY_SPAN)
-    arrays = (run.q, run.qd, run.tau, run.object_pose, run.tip_wrenches, run.internal_wrench)
-    finite = bool(all(np.all(np.isfinite(a)) for a in arrays))
-    h_i = run.steady_state(run.internal_wrench, STEADY_SPAN)
-    err = run.steady_state(run.object_error, STEADY_SPAN)
-    tip2 = run.steady_state(run.tip_wrenches[:, 1, :2], STEADY_SPAN)
-    phi = run.object_pose[:, 2]
-    normal = run.internal_wrench[:, 0] * np.cos(phi) + run.internal_wrench[:, 1] * np.sin(phi)
-    force = np.linalg.norm(run.internal_wrench[window, :2], axis=1)
-    spread = float(np.ptp(force)) if force.size else math.inf
-    stable = finite and float(np.max(np.abs(run.object_error[window]))) < UNSETTLED_OBJECT_ERROR
-    settled = stable and spread <= max(UNSETTLED_FORCE_ABS,
-                                       UNSETTLED_FORCE_REL * float(np.mean(force)))
-    status = "ok" if settled else ("unsettled" if stable else "unstable")
-    row.update(
-        status=status, stable=bool(stable), settled=bool(settled), finite=finite,
-        internal_force_norm=float(np.linalg.norm(h_i[:2])),
-        internal_force_normal=float(np.mean(normal[window])),
-        internal_force_x=float(h_i[0]), internal_force_y=float(h_i[1]),
-        internal_moment=float(h_i[2]), object_error_x=float(err[0]),
-        object_error_y=float(err[1]), object_error_yaw=float(err[2]),
-        arm2_tip_force_norm=float(np.linalg.norm(tip2)),
-        message={"ok": "", "unsettled": f"not settled in the last {STEADY_SPAN} s (internal "
-                                        f"force spread {spread:.3g} N)"}.get(
-            status, "non-finite values" if not finite else
-            f"object error above {UNSETTLED_OBJECT_ERROR} m in the last {STEADY_SPAN} s"))
-    return row
-
-
-def run_point(params_file: str, law: str, radius_error_mm: float, gain_scale: float,
-              duration: float, scaled_gains: Sequence[str], digest: str = "") -> dict[str, Any]:
-    """Run one grid point and return its row; never raises for a point that fails
-    (the status says what happened)."""
-    from coop_bringup.closed_loop import run_case_study
-    from coop_model.parameters import ParameterError
-    start = time.perf_counter()
-    row: dict[str, Any] = {field: "" for field in CSV_FIELDS}
-    row.update(law=law, radius_error_mm=float(radius_error_mm), gain_scale=float(gain_scale),
-               stable=False, settled=False, finite=False, params_hash=digest)
-    try:
-        params, task, reference = _setup(str(params_file), float(duration))
-        true_radius = params.object.radius + 1e-3 * float(radius_error_mm)
-        row["true_radius_m"] = true_radius
-        gains = _scaled(params.gains, scaled_gains, float(gain_scale))
-        run = run_case_study(params, law, true_radius, duration, gains=gains, task=task,
-                             trajectory=reference)
-        _summarise(run, row)
-    except ParameterError as exc:
-        row.update(status="rejected", message=str(exc))
-    except (ValueError, ZeroDivisionError, FloatingPointError, np.linalg.LinAlgError) as exc:
-        row.update(status="unstable", message=f"{type(exc).__name__}: {exc}")
-    except Exception as exc:  # noqa: BLE001 - a failing point is recorded, not fatal
-        row.update(status="error", message=f"{type(exc).__name__}: {exc}")
-    for key in CSV_FIELDS:
-        if isinstance(row[key], float) and not math.isfinite(row[key]):
-            row[key] = "nan" if math.isnan(row[key]) else ("inf" if row[key] > 0 else "-inf")
-    row["wall_s"] = round(time.perf_counter() - start, 3)
-    return row
-
-
 def _worker_init(params_file: str, duration: float) -> None:
-    _setup(params_file, duration)      # plan the reference once per worker
+    point_setup(params_file, duration)      # plan the reference once per worker
 
 
-# -- the sweep -----------------------------------------------------------------------------
+# -- validation (nothing is written before it passes) ---------------------------------------
+
+def _suggestion(name: str, known: Sequence[str]) -> str:
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _check_unique(option: str, values: Sequence) -> None:
+    seen = set()
+    for value in values:
+        if value in seen:
+            raise SweepError(f"{option}: {value!r} is listed twice; list each value once")
+        seen.add(value)
+
+
+def _check_names(option: str, what: str, plural: str, names: Sequence[str],
+                 known: Sequence[str]) -> None:
+    """``names`` is non-empty, without repeats, and every name is ``known``."""
+    listing = ", ".join(known)
+    if not names:
+        raise SweepError(f"{option}: no {plural} given; known {plural}: {listing}")
+    for name in names:
+        if name not in known:
+            raise SweepError(f"{option}: unknown {what} {name!r}{_suggestion(name, known)}; "
+                             f"known {plural}: {listing}")
+    _check_unique(option, names)
+
+
+def _check_range(option: str, value, low: float, high: float, what: str,
+                 note: str = "") -> None:
+    """``value`` is a finite real number in (low, high]."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+            or not math.isfinite(value) or not low < value <= high:
+        raise SweepError(f"{option}: {value!r} is out of range: {what} must be finite and "
+                         f"in ({low:g}, {high:g}]{note}")
+
+
+def _check_numbers(option: str, values: Sequence, low: float, high: float, what: str,
+                   note: str = "") -> None:
+    """``values`` is non-empty, without repeats, and each in (low, high]."""
+    if not values:
+        raise SweepError(f"{option}: no values given; {what} must be finite and in "
+                         f"({low:g}, {high:g}]{note}")
+    for value in values:
+        _check_range(option, value, low, high, what, note)
+    _check_unique(option, values)
+
+
+def _validate_grid(grid: SweepGrid, nominal_radius: float) -> None:
+    from coop_control.laws import available_laws
+    _check_names("--laws", "control law", "laws", grid.laws, sorted(available_laws()))
+    _check_names("--scaled-gains", "gain", "gains", grid.scaled_gains, SCALABLE_GAINS)
+    _check_numbers("--radius-errors", grid.radius_errors_mm, -1e3 * nominal_radius,
+                   MAX_RADIUS_ERROR_MM, "radius errors [mm]", f" (the true radius, nominal "
+                   f"{nominal_radius:g} m + error, must stay positive)")
+    _check_numbers("--gain-scales", grid.gain_scales, 0.0, MAX_GAIN_SCALE, "gain scales")
+    _check_range("--duration", grid.duration, STEADY_SPAN, MAX_DURATION, "the duration [s]",
+                 f" (longer than the {STEADY_SPAN:g} s steady-state window)")
+    size = len(grid.laws) * len(grid.radius_errors_mm) * len(grid.gain_scales)
+    if size > MAX_GRID_POINTS:
+        raise SweepError(f"the grid has {size} points (laws x radius errors x gain scales); "
+                         f"at most {MAX_GRID_POINTS} are allowed")
+
+
+def _default_jobs() -> int:
+    """``os.cpu_count()``, at most :data:`MAX_JOBS`."""
+    return min(os.cpu_count() or 1, MAX_JOBS)
+
+
+def _validate_jobs(jobs) -> None:
+    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Integral) \
+            or not 1 <= jobs <= MAX_JOBS:
+        raise SweepError(f"--jobs: {jobs!r} is out of range: worker processes must be an "
+                         f"integer in 1..{MAX_JOBS}")
+
+
+def _load_parameters(params_file: Path) -> CaseStudyParameters:
+    """The shared parameters of a valid parameter file (its task and effort limit
+    checked too)."""
+    try:
+        check_parameter_file(params_file)
+        params = CaseStudyParameters.from_file(params_file)
+        CaseStudyTask.from_file(params_file)
+        effort_limit(str(params_file), 2 * params.arm.link_lengths.size)
+    except ParameterError as exc:
+        text = str(exc)
+        raise SweepError(text if text.startswith("parameter file") else
+                         f"parameter file {params_file}: {text}") from None
+    return params
+
+
+def _unusable(out_dir: Path, cause: str) -> SweepError:
+    return SweepError(f"output directory {out_dir} is not usable: {cause} "
+                      f"(choose a writable --out)")
+
 
 def _check_output_dir(out_dir: Path) -> None:
+    """Refuse, changing nothing, an output directory the sweep may not write into:
+    only a new, empty or earlier sweep's directory is accepted (module docstring)."""
+    existing = out_dir
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise _unusable(out_dir, f"{existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise _unusable(out_dir, f"{existing} is not writable")
+    if existing == out_dir:
+        _check_earlier_sweep(out_dir)
+
+
+def _check_earlier_sweep(out_dir: Path) -> None:
+    try:
+        entries = sorted(entry.name for entry in out_dir.iterdir())
+    except OSError as exc:
+        raise _unusable(out_dir, exc.strerror or str(exc)) from None
+    if entries and MARKER not in entries:
+        raise SweepError(f"output directory {out_dir} already holds {len(entries)} "
+                         f"entr{'y' if len(entries) == 1 else 'ies'} (e.g. {entries[0]!r}) "
+                         f"that no sweep wrote (no {MARKER} marker); nothing was changed: "
+                         f"choose a new or empty --out")
+    cache = out_dir / "cache"
+    if cache.is_symlink() or (cache.exists() and not cache.is_dir()):
+        raise _unusable(out_dir, f"{cache} is not a plain directory")
+    for name in OUTPUT_FILES:
+        if (out_dir / name).is_dir() and not (out_dir / name).is_symlink():
+            raise _unusable(out_dir, f"{out_dir / name} is a directory")
+
+
+def _prepare_output_dir(out_dir: Path) -> None:
+    """Create the directory, its marker (first) and ``cache/``."""
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
+        marker = out_dir / MARKER
+        if not marker.exists():
+            marker.write_text("written by coop_sweep: a rerun with this --out reuses cache/ "
+                              "and replaces sweep.csv, summary.json and the plots\n")
         (out_dir / "cache").mkdir(exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=out_dir / "cache", prefix=".write-test-"):
             pass
     except OSError as exc:
-        raise SweepError(f"output directory {out_dir} is not usable: "
-                         f"{exc.strerror or exc} (choose a writable --out)") from None
+        raise _unusable(out_dir, exc.strerror or str(exc)) from None
 
 
-def _validate_grid(grid: SweepGrid) -> None:
-    from coop_control.laws import available_laws
-    if not grid.laws:
-        raise SweepError("no laws to sweep")
-    known = available_laws()
-    unknown = [law for law in grid.laws if law not in known]
-    if unknown:
-        raise SweepError(f"unknown control law(s) {', '.join(unknown)}; known laws: "
-                         f"{', '.join(sorted(known))}")
-    for name, values in (("radius errors", grid.radius_errors_mm),
-                         ("gain scales", grid.gain_scales)):
-        if not values or not all(math.isfinite(v) for v in values):
-            raise SweepError(f"{name} must be a non-empty list of finite numbers, got {values}")
-    if any(s <= 0.0 for s in grid.gain_scales):
-        raise SweepError(f"gain scales must be positive, got {grid.gain_scales}")
-    if not (math.isfinite(grid.duration) and grid.duration > STEADY_SPAN):
-        raise SweepError(f"duration must exceed the {STEADY_SPAN} s steady-state window, "
-                         f"got {grid.duration}")
+# -- the sweep -----------------------------------------------------------------------------
 
-
-def _load_cached(path: Path, digest: str) -> dict[str, Any] | None:
+def _load_cached(path: Path, digest: str,
+                 point: tuple[str, float, float]) -> dict[str, Any] | None:
+    """The cached row of ``point``, or None (missing, unreadable, stale, another point's)."""
     try:
         row = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(row, dict) or row.get("params_hash") != digest:
+    if not isinstance(row, dict) or row.get("params_hash") != digest \
+            or (row.get("law"), row.get("radius_error_mm"), row.get("gain_scale")) != point:
         return None
     return {field: row.get(field, "") for field in CSV_FIELDS}
+
+
+def _cached_rows(points, out_dir: Path, digest: str) -> dict[tuple[str, float, float], dict]:
+    """{point: row} of the ``points`` found in the cache."""
+    rows = {}
+    for point in points:
+        row = _load_cached(out_dir / "cache" / _cache_name(*point, digest), digest, point)
+        if row is not None:
+            rows[point] = row
+    return rows
 
 
 def run_sweep(grid: SweepGrid, out_dir: str | Path, *, params_file: str | Path | None = None,
@@ -275,47 +350,53 @@ def run_sweep(grid: SweepGrid, out_dir: str | Path, *, params_file: str | Path |
               plots: bool = True) -> SweepResult:
     """Run (or load from the cache) every point of ``grid``; write the CSV, the plots
     and the summary into ``out_dir``.  ``jobs``: worker processes (default
-    ``os.cpu_count()``; 1 runs in this process); ``progress``: a tqdm bar (default:
-    when stderr is a terminal).  Raises :class:`SweepError` for a bad grid or an
-    unusable output directory; failing points are rows, not exceptions."""
-    from coop_model.parameters import ParameterError, default_parameter_file
+    ``os.cpu_count()``, at most :data:`MAX_JOBS`; 1 runs in this process);
+    ``progress``: a tqdm bar (default: when stderr is a terminal).  Raises
+    :class:`SweepError`, having written nothing, for a bad option or an unusable
+    output directory (module docstring); failing points are rows, not exceptions."""
+    if not str(out_dir).strip():
+        raise SweepError("--out is empty: name the output directory")
     out_dir = Path(out_dir)
     params_file = Path(params_file or default_parameter_file())
-    _validate_grid(grid)
+    jobs = _default_jobs() if jobs is None else jobs
+    params = _load_parameters(params_file)
+    _validate_grid(grid, params.object.radius)
+    _validate_jobs(jobs)
+    digest = parameters_hash(params_file, grid.duration, grid.scaled_gains)
     _check_output_dir(out_dir)
-    try:
-        digest = parameters_hash(params_file, grid.duration, grid.scaled_gains)
-    except ParameterError as exc:
-        raise SweepError(str(exc)) from None
+    _prepare_output_dir(out_dir)
     points = grid.points()
-    rows: dict[tuple[str, float, float], dict[str, Any]] = {}
-    todo = []
-    for point in points:
-        cached = None if force else _load_cached(out_dir / "cache" / _cache_name(*point, digest),
-                                                 digest)
-        if cached is not None:
-            rows[point] = cached
-        else:
-            todo.append(point)
+    rows = {} if force else _cached_rows(points, out_dir, digest)
     n_cached = len(rows)
+    todo = [point for point in points if point not in rows]
     if todo:
         _compute(todo, rows, out_dir, str(params_file), grid, digest, jobs, progress)
-    ordered = [rows[p] for p in points]
-    result = SweepResult(ordered, computed=len(todo), cached=n_cached)
-    result.csv_path = write_csv(ordered, out_dir / "sweep.csv")
-    summary = {"params_hash": digest, "params_file": str(params_file),
-               "duration": grid.duration, "scaled_gains": list(grid.scaled_gains),
-               "internal_force_slope_N_per_mm": internal_force_slopes(ordered)}
-    result.summary_path = out_dir / "summary.json"
-    result.summary_path.write_text(json.dumps(summary, indent=2) + "\n")
-    if plots:
-        result.plots = write_plots(ordered, out_dir)
+    result = SweepResult([rows[p] for p in points], computed=len(todo), cached=n_cached)
+    _write_outputs(result, out_dir, {"params_hash": digest, "params_file": str(params_file),
+                                     "duration": grid.duration,
+                                     "scaled_gains": list(grid.scaled_gains)}, plots)
     return result
 
 
+def _write_outputs(result: SweepResult, out_dir: Path, header: dict[str, Any],
+                   plots: bool) -> None:
+    """sweep.csv, summary.json (``header`` + counts + slopes) and the plots."""
+    summary = dict(header, points=len(result.rows), failed_points=result.failed,
+                   status_counts={status: result.count(status) for status in STATUSES},
+                   internal_force_slope_N_per_mm=internal_force_slopes(result.rows))
+    try:
+        result.csv_path = write_csv(result.rows, out_dir / "sweep.csv")
+        result.summary_path = _replace(out_dir / "summary.json", lambda tmp: tmp.write_text(
+            json.dumps(summary, indent=2) + "\n"))
+        if plots:
+            result.plots = write_plots(result.rows, out_dir)
+    except OSError as exc:
+        raise SweepError(f"cannot write the results into {out_dir}: "
+                         f"{exc.strerror or exc}") from None
+
+
 def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, digest: str,
-             jobs: int | None, progress: bool | None) -> None:
-    jobs = max(1, int(jobs or os.cpu_count() or 1))
+             jobs: int, progress: bool | None) -> None:
     jobs = min(jobs, len(todo))
     show = sys.stderr.isatty() if progress is None else bool(progress)
     bar = None
@@ -327,9 +408,7 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
         rows[point] = row
         if row["status"] != "error":           # deterministic outcomes are cached
             path = out_dir / "cache" / _cache_name(*point, digest)
-            tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(row, sort_keys=True))
-            os.replace(tmp, path)
+            _replace(path, lambda tmp: tmp.write_text(json.dumps(row, sort_keys=True)))
         if bar is not None:
             bar.update(1)
 
@@ -351,10 +430,8 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
                 try:
                     row = future.result()
                 except Exception as exc:  # noqa: BLE001 - e.g. a worker killed
-                    row = {field: "" for field in CSV_FIELDS}
-                    row.update(law=point[0], radius_error_mm=point[1], gain_scale=point[2],
-                               status="error", stable=False, settled=False, finite=False,
-                               params_hash=digest,
+                    row = blank_row(*point, digest)
+                    row.update(status="error",
                                message=f"worker failed: {type(exc).__name__}: {exc}")
                 finish(point, row)
     finally:
@@ -364,15 +441,24 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
 
 # -- outputs -------------------------------------------------------------------------------
 
+def _replace(path: Path, write: Callable[[Path], Any]) -> Path:
+    """Write ``path`` whole: ``write`` a hidden file beside it, then rename it into place
+    (a link at ``path`` is replaced, never followed)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+    return path
+
+
 def write_csv(rows: Iterable[dict[str, Any]], path: Path) -> Path:
     """The rows as CSV with the :data:`CSV_FIELDS` header."""
-    path = Path(path)
-    with path.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow(row)
-    return path
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")
+            writer.writeheader()
+            for row in rows:
+                writer.writerow(row)
+    return _replace(Path(path), write)
 
 
 def _number(value) -> float:
@@ -383,13 +469,13 @@ def _number(value) -> float:
 
 
 def _curves(rows, column: str):
-    """{(law, scale): (radius errors, values)} of the ok/unstable-but-finite rows."""
+    """{(law, scale): (radius errors, values)} of the rows that ran, finite values only."""
     curves: dict[tuple[str, float], list[tuple[float, float]]] = {}
     for row in rows:
         value = _number(row.get(column))
         key = (row["law"], float(row["gain_scale"]))
         curves.setdefault(key, [])
-        if row.get("status") in ("ok", "unsettled", "unstable") and math.isfinite(value):
+        if row.get("status") in ("ok", "unsettled", "failed") and math.isfinite(value):
             curves[key].append((float(row["radius_error_mm"]), value))
     return {k: tuple(np.array(v).T) if v else (np.array([]), np.array([]))
             for k, v in curves.items()}
@@ -444,6 +530,11 @@ def write_plots(rows: Sequence[dict[str, Any]], out_dir: Path) -> tuple[Path, ..
         if log:
             ax.set_yscale("log")
 
+    def save(fig, name: str) -> Path:
+        path = _replace(out_dir / name, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+        plt.close(fig)
+        return path
+
     paths = []
     fig, ax = plt.subplots(figsize=(8, 5))
     draw(ax, "internal_force_norm", log=True)
@@ -452,9 +543,7 @@ def write_plots(rows: Sequence[dict[str, Any]], out_dir: Path) -> tuple[Path, ..
     ax.set_title("Internal force against the radius error (mean over the last 0.2 s)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    paths.append(out_dir / "internal_force.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, "internal_force.png"))
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
     for ax, column, label in zip(axes, ("object_error_x", "object_error_y", "object_error_yaw"),
@@ -465,17 +554,11 @@ def write_plots(rows: Sequence[dict[str, Any]], out_dir: Path) -> tuple[Path, ..
     axes[-1].set_xlabel("object radius error (true - nominal) [mm]")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    paths.append(out_dir / "object_error.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(save(fig, "object_error.png"))
     return tuple(paths)
 
 
 # -- command line --------------------------------------------------------------------------
-
-#: the most points a start:stop:step range may expand to
-MAX_RANGE_POINTS = 10_000
-
 
 def _number_list(text: str) -> tuple[float, ...]:
     """'a,b,c' or 'start:stop:step' (stop included)."""
@@ -499,29 +582,55 @@ def _number_list(text: str) -> tuple[float, ...]:
             f"most {MAX_RANGE_POINTS} points), got {text!r}") from None
 
 
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(name.strip() for name in text.split(",") if name.strip())
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, its errors as a :class:`SweepError` (one line, no usage dump)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise SweepError(f"{message} (see {self.prog} --help)")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="coop_sweep",
         description="Sweep the ROS-free case study over object-radius errors and gain "
-                    "scales for every control law; writes sweep.csv, plots and a "
-                    "per-point cache into --out (reruns reuse finished points).")
-    parser.add_argument("--out", default="bags/sweep", help="output directory (default %(default)s)")
+                    "scales for every control law; writes sweep.csv (one row per point, "
+                    "with its verdict), plots, summary.json and a per-point cache into "
+                    "--out (reruns reuse finished points).",
+        epilog="Every option is checked before anything runs or is written. Exit status: "
+               "0 when the sweep finished (failed points are rows: see the status and "
+               "verdict columns and the summary's failed count), 2 for a bad option or an "
+               "unusable --out (nothing written).")
+    parser.add_argument("--out", default="bags/sweep",
+                        help=f"output directory: new, empty, or an earlier sweep's (marked by "
+                             f"{MARKER}), which is resumed: its cache is reused and its "
+                             f"sweep.csv, summary.json and plots replaced. Any other existing "
+                             f"directory is refused and left untouched (default %(default)s)")
     parser.add_argument("--laws", default=None,
                         help="comma-separated law names (default: every available law)")
     parser.add_argument("--radius-errors", type=_number_list, default=DEFAULT_RADIUS_ERRORS_MM,
-                        help="true minus nominal radius in mm: a,b,c or start:stop:step "
-                             "(default -10:10:2.5)")
+                        help=f"true minus nominal radius in mm: a,b,c or start:stop:step, each "
+                             f"in (-nominal radius, {MAX_RADIUS_ERROR_MM:g}] (default "
+                             f"-10:10:2.5)")
     parser.add_argument("--gain-scales", type=_number_list, default=DEFAULT_GAIN_SCALES,
-                        help="gain scale factors (default 0.5,1,2)")
+                        help=f"gain scale factors, each in (0, {MAX_GAIN_SCALE:g}] "
+                             f"(default 0.5,1,2)")
     parser.add_argument("--scaled-gains", default=",".join(DEFAULT_SCALED_GAINS),
-                        help="gains multiplied by the scale (default %(default)s)")
+                        help=f"comma-separated gains the scale multiplies, of "
+                             f"{', '.join(SCALABLE_GAINS)} (default %(default)s)")
     parser.add_argument("--duration", type=float, default=2.0,
-                        help="simulated seconds per run (default %(default)s)")
+                        help=f"simulated seconds per run, in ({STEADY_SPAN:g}, "
+                             f"{MAX_DURATION:g}] (default %(default)s)")
     parser.add_argument("--params", default=None, help="parameter file (default: the project's)")
-    parser.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 1,
-                        help="worker processes (default: os.cpu_count() = %(default)s)")
-    parser.add_argument("--force", action="store_true", help="ignore the cache, recompute all")
-    parser.add_argument("--no-plots", action="store_true", help="write the CSV only")
+    parser.add_argument("--jobs", "-j", type=int, default=_default_jobs(),
+                        help=f"worker processes, 1..{MAX_JOBS} (default: os.cpu_count() = "
+                             f"%(default)s)")
+    parser.add_argument("--force", action="store_true",
+                        help="ignore the cache, recompute every point (the --out rules hold)")
+    parser.add_argument("--no-plots", action="store_true", help="write no plots")
     bar = parser.add_mutually_exclusive_group()
     bar.add_argument("--progress", dest="progress", action="store_true", default=None,
                      help="always show a progress bar (default: on a terminal)")
@@ -529,33 +638,39 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main_sweep(argv: Sequence[str] | None = None) -> int:
-    """The ``coop_sweep`` command (also meant for ``case_study sweep``); returns the
-    exit status: 0 done (whatever the points' status), 2 usage or output error."""
-    parser = _parser()
-    args = parser.parse_args(argv)
-    if args.jobs < 1:
-        parser.error(f"--jobs must be at least 1, got {args.jobs}")
+def _grid(args: argparse.Namespace) -> SweepGrid:
     from coop_control.laws import available_laws
-    laws = (tuple(name.strip() for name in args.laws.split(",") if name.strip())
-            if args.laws else tuple(available_laws()))
-    grid = SweepGrid(laws, tuple(args.radius_errors), tuple(args.gain_scales), args.duration,
-                     tuple(n.strip() for n in args.scaled_gains.split(",") if n.strip()))
+    laws = tuple(available_laws()) if args.laws is None else _names(args.laws)
+    return SweepGrid(laws, tuple(args.radius_errors), tuple(args.gain_scales), args.duration,
+                     _names(args.scaled_gains))
+
+
+def _report(result: SweepResult) -> None:
+    print(f"coop_sweep: {len(result.rows)} points ({result.computed} computed, "
+          f"{result.cached} from the cache): {result.count('ok')} ok, "
+          f"{result.count('unsettled')} unsettled, {result.failed} failed; "
+          f"wrote {result.csv_path}")
+    for law, slopes in internal_force_slopes(result.rows).items():
+        text = ", ".join(f"x{s}: {v:+.4g}" for s, v in slopes.items())
+        print(f"  internal force slope near zero radius error, {law}: {text} N/mm")
+    for row in result.rows:
+        if row["status"] != "ok":
+            print(f"  {row['status']}: {row['law']} dr={row['radius_error_mm']} mm "
+                  f"x{row['gain_scale']:g}: {row['message']}")
+
+
+def main_sweep(argv: Sequence[str] | None = None) -> int:
+    """The ``coop_sweep`` command (also ``case_study sweep``); returns the exit
+    status: 0 done (whatever the points' status), 2 bad option or output directory
+    (one line on stderr, nothing written)."""
     try:
-        result = run_sweep(grid, args.out, params_file=args.params, jobs=args.jobs,
+        args = _parser().parse_args(argv)
+        result = run_sweep(_grid(args), args.out, params_file=args.params, jobs=args.jobs,
                            progress=args.progress, force=args.force, plots=not args.no_plots)
     except SweepError as exc:
         print(f"coop_sweep: error: {exc}", file=sys.stderr)
         return 2
-    bad = [r for r in result.rows if r["status"] != "ok"]
-    print(f"coop_sweep: {len(result.rows)} points ({result.computed} computed, "
-          f"{result.cached} from the cache), {len(bad)} not ok; wrote {result.csv_path}")
-    for law, slopes in internal_force_slopes(result.rows).items():
-        text = ", ".join(f"x{s}: {v:+.4g}" for s, v in slopes.items())
-        print(f"  internal force slope near zero radius error, {law}: {text} N/mm")
-    for row in bad:
-        print(f"  {row['status']}: {row['law']} dr={row['radius_error_mm']} mm "
-              f"x{row['gain_scale']}: {row['message']}")
+    _report(result)
     return 0
 
 
