@@ -65,11 +65,17 @@ def test_metrics_json_has_exactly_the_agreed_layout(analyzed):
     assert list(document) == ["laws"]
     assert set(document["laws"]) == {"joint_space", "object_space"}
     for m in document["laws"].values():
-        assert set(m) == {"steady_state", "peak", "samples"}
+        assert set(m) == {"steady_state", "peak", "samples", "verdict", "facts", "notes",
+                          "recovered", "switches"}
         assert set(m["steady_state"]) == {"object_error", "internal_wrench", "arm2_tip_force"}
         assert [len(m["steady_state"][k]) for k in ("object_error", "internal_wrench",
                                                     "arm2_tip_force")] == [3, 3, 2]
         assert set(m["peak"]) == {"arm2_tip_force_norm"} and isinstance(m["samples"], int)
+        assert set(m["verdict"]) == {"passed", "status", "failures", "reasons"}
+        assert set(m["facts"]) == {"requested_duration", "simulated_s", "steady_object_error",
+                                   "missed_commands", "saturation_steps", "diverged", "finite"}
+        assert m["recovered"] is False and m["switches"] == []
+        assert all(isinstance(note, str) for note in m["notes"])
 
 
 def test_report_and_figures_are_written(analyzed):

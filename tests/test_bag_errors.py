@@ -104,3 +104,27 @@ def test_truncated_message_inside_a_bag_is_a_clear_error_naming_the_file(tmp_pat
     with pytest.raises(BagError, match="malformed CDR message") as caught:
         series_from_bag(path)
     assert str(path) in str(caught.value)
+
+
+def test_empty_object_pose_topic_is_a_one_line_error_naming_the_file(tmp_path):
+    """The topics are there, /object/pose holds no message: no verdict, no traceback."""
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from coop_bag.qos import qos_to_dict, recording_qos
+    from coop_bag.writer import BagWriter
+    from coop_model.cooperative import JOINT_NAMES
+
+    path = tmp_path / "joint_space"
+    bag = BagWriter(path)
+    qos = [qos_to_dict(recording_qos(True, False, 10))]
+    reference = bag.add_topic("/joint_reference", "trajectory_msgs/msg/JointTrajectory", qos)
+    bag.add_topic("/object/pose", "geometry_msgs/msg/PoseStamped", qos)
+    plan = JointTrajectory(joint_names=list(JOINT_NAMES),
+                           points=[JointTrajectoryPoint(positions=[0.0] * 6, velocities=[0.0] * 6,
+                                                        accelerations=[0.0] * 6)])
+    bag.write(reference, serialize_message(plan), 1)
+    bag.close()
+    result = _cli_analyze(path, tmp_path)
+    _assert_clear_error(result, path, "/object/pose holds no messages")
+    assert result.returncode == 1 and len(result.stderr.strip().splitlines()) == 1

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -38,6 +39,22 @@ def spinning(context: rclpy.Context, *nodes) -> Iterator[SingleThreadedExecutor]
     finally:
         executor.shutdown(timeout_sec=2.0)
         thread.join(timeout=5.0)
+
+
+def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    """``coop_bag ARGS`` in a subprocess (text output captured)."""
+    return subprocess.run([COOP_BAG, *args], env=ros_env(), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess, *words: str, code: int = 1) -> str:
+    """The command failed with ``code`` and one stderr line holding every one of
+    ``words``, without a traceback; returns that line."""
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == code, (result.returncode, result.stderr)
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    assert all(word in lines[0] for word in words), (words, lines[0])
+    return lines[0]
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, period: float = 0.02) -> bool:

@@ -8,6 +8,9 @@
 - Steady state: the mean over the last ``window`` = 0.2 s of each series (samples with
   t >= t_last - window, t_last the series' last time).
 - Peak: max over the run of |(fx, fy)| of arm 2's tip force.
+- A switched run also gets the steady state before each switch: the mean over the
+  ``window`` before the switch time (samples with t_s - window <= t < t_s).
+- Every run gets its verdict (:mod:`coop_bag.verdicts`) under ``thresholds``.
 """
 from __future__ import annotations
 
@@ -17,11 +20,17 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from coop_model.verdict import VerdictThresholds
+
 from .errors import BagError
+from .reader import open_bag
+from .runinfo import RunInfo, run_info
 from .series import RunSeries, series_from_bag
+from .verdicts import verdict_entry
 
 __all__ = ["nominal_model", "desired_object_pose", "object_error", "steady_state_mean",
-           "metrics_from_series", "metrics_document", "analyze", "STEADY_WINDOW", "wrap"]
+           "metrics_from_series", "metrics_document", "switch_metrics", "analyze",
+           "STEADY_WINDOW", "wrap"]
 
 #: "steady state means the mean over the last 0.2 s" (case-study.md section 5).
 STEADY_WINDOW = 0.2
@@ -81,6 +90,10 @@ def steady_state_mean(times: np.ndarray, values: np.ndarray,
     return values[mask].mean(axis=0)
 
 
+def _between(times: np.ndarray, start: float, end: float) -> np.ndarray:
+    return (times >= start - _EPS) & (times < end - _EPS)
+
+
 def _floats(values: np.ndarray) -> list[float]:
     return [float(v) for v in np.asarray(values, dtype=float).ravel()]
 
@@ -104,30 +117,64 @@ def metrics_from_series(series: RunSeries, model: Any | None = None,
     }
 
 
+def switch_metrics(series: RunSeries, error: np.ndarray, info: RunInfo,
+                   window: float = STEADY_WINDOW) -> list[dict[str, Any]]:
+    """Per switch of ``info``: its time, the laws before and after, and the steady state
+    over the ``window`` before it (``before`` is None when no pose falls in it)."""
+    signals = [("object_error", series.pose_time, error),
+               ("internal_wrench", series.internal_time,
+                np.asarray(series.internal_wrench, dtype=float).reshape(-1, 3)),
+               ("arm2_tip_force", series.arm2_time,
+                np.asarray(series.arm2_force, dtype=float).reshape(-1, 2))]
+    out = []
+    for time_s, before, after in info.transitions():
+        end = time_s - series.t0_ns * 1e-9      # switch times are simulation times
+        steady = None
+        if _between(series.pose_time, end - window, end).any():
+            steady = {}
+            for key, times, values in signals:
+                mask = _between(times, end - window, end)
+                steady[key] = _floats(values[mask].mean(axis=0) if mask.any()
+                                      else np.full(values.shape[1], np.nan))
+        out.append({"time_s": time_s, "from": before, "to": after, "before": steady})
+    return out
+
+
 def metrics_document(runs: Iterable[RunSeries], model: Any | None = None,
                      errors: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
-    """{"laws": {law: metrics}} for several runs (law names must be distinct)."""
+    """{"laws": {name: metrics}} for several runs (``run.law`` names them; they must be
+    distinct)."""
     model = nominal_model() if model is None else model
     laws: dict[str, Any] = {}
+    sources: dict[str, str] = {}
     for run in runs:
         if run.law in laws:
-            raise BagError(f"two runs with the same law {run.law!r} ({run.source}); "
+            raise BagError(f"two runs named {run.law!r} ({sources[run.law]} and {run.source}); "
                            f"record them with distinct --law names")
+        sources[run.law] = run.source
         err = errors.get(run.law) if errors else None
         laws[run.law] = metrics_from_series(run, model, err)
     return {"laws": laws}
 
 
 def analyze(bags: Iterable[str | Path], out_dir: str | Path, *, model: Any | None = None,
-            figures: bool = True) -> dict[str, Any]:
-    """Read ``bags``, write metrics.json, report.md and the figures into ``out_dir``;
-    returns the metrics document."""
+            figures: bool = True, thresholds: VerdictThresholds | None = None) -> dict[str, Any]:
+    """Read ``bags``, judge every run under ``thresholds`` (default
+    :class:`VerdictThresholds`), write metrics.json, report.md and the figures into
+    ``out_dir``; returns the metrics document (``document["laws"][name]["verdict"]``)."""
     model = nominal_model() if model is None else model
-    runs = [series_from_bag(b) for b in bags]
-    if not runs:
+    thresholds = VerdictThresholds() if thresholds is None else thresholds
+    opened = [open_bag(b) for b in bags]
+    if not opened:
         raise BagError("no bags given")
+    infos = [run_info(bag) for bag in opened]
+    runs = [series_from_bag(bag, info.name) for bag, info in zip(opened, infos)]
     errors = {r.law: object_error(r, model) for r in runs}
     document = metrics_document(runs, model, errors)
+    for bag, info, run in zip(opened, infos, runs):
+        entry = document["laws"][run.law]
+        entry.update(verdict_entry(bag, info, entry["steady_state"]["object_error"], thresholds))
+        entry["switches"] = switch_metrics(run, errors[run.law], info)
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -1,14 +1,18 @@
 """``coop_bag``: record, play, analyze, recover and inspect rosbag2-compatible MCAP bags.
 
-    coop_bag record -o DIR [--topics T ...] [--law LAW] [--use-sim-time] [--ros-args ...]
+    coop_bag record -o DIR [--topics T ...] [--law LAW] [--duration S]
+                    [--switch-at T --switch-to LAW] [--use-sim-time] [--ros-args ...]
     coop_bag play BAG [--rate R] [--start-offset S] [--topics T ...] [--remap OLD:=NEW ...]
-    coop_bag analyze BAG [BAG ...] --out DIR
+    coop_bag analyze BAG [BAG ...] --out DIR [--position-tolerance M ...]
     coop_bag recover BAG
     coop_bag info BAG
 
-Expected failures (missing, truncated or foreign files, existing output, full disk)
-print one line naming the file and exit with status 1; SIGINT/SIGTERM end record and
-play cleanly (the bag is finished) with status 0.
+Exit status: 0 done; 1 bad input or an expected failure (a bad option value, a
+missing, truncated or foreign file, an existing output, an unwritable place, a full
+disk), reported in one line naming the cause, without a traceback and before
+anything is created or started; 2 from ``analyze`` when a run failed its verdict
+(after everything was written).  SIGINT/SIGTERM end record and play cleanly (the bag
+is finished) with status 0.
 """
 from __future__ import annotations
 
@@ -18,16 +22,43 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable, Sequence
+from typing import Callable, NoReturn, Sequence
 
+from coop_model.verdict import VerdictThresholds
+
+from .checks import (CHUNK_INTERVAL, CHUNK_SIZE, COUNT, QUEUE_DEPTH, RATE, SECONDS,
+                     START_DELAY, START_OFFSET, SWITCH_TIME, TOLERANCE, Range)
 from .errors import BagError
+from .metadata import run_custom_data
 
 __all__ = ["main", "build_parser"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block) and exit status 1 (bad input;
+    2 is ``analyze``'s "a run failed")."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(limit: Range) -> Callable[[str], float]:
+    """An argparse ``type``: the option's number, or an error naming ``limit``."""
+    def convert(text: str) -> float:
+        try:
+            value: object = int(text) if limit.integer else float(text)
+        except ValueError:
+            value = text
+        problem = limit.problem(value)
+        if problem is not None:
+            raise argparse.ArgumentTypeError(problem)
+        return value  # type: ignore[return-value]
+    return convert
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
-    parser = argparse.ArgumentParser(prog="coop_bag", description=__doc__.split("\n\n")[0])
+    parser = _Parser(prog="coop_bag", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     rec = sub.add_parser("record", help="record topics into a new bag (node coop_recorder)")
@@ -35,32 +66,69 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--topics", nargs="+", help="topics to record (default: every topic)")
     rec.add_argument("--exclude", nargs="+", default=[], help="topics not to record")
     rec.add_argument("--law", help="control law of the run (custom_data coop.control_law)")
+    rec.add_argument("--duration", type=_number(SECONDS), metavar="SECONDS",
+                     help="simulated seconds the run was asked for (custom_data coop.duration; "
+                          "the analysis judges completeness against it); "
+                          f"{SECONDS.describe()}")
+    rec.add_argument("--switch-at", type=_number(SWITCH_TIME), metavar="T",
+                     help="simulated time of the run's law switch [s] (with --switch-to; "
+                          f"custom_data coop.switches); {SWITCH_TIME.describe()}, "
+                          "at most --duration")
+    rec.add_argument("--switch-to", metavar="LAW", help="law switched to at --switch-at")
     rec.add_argument("--custom", action="append", default=[], metavar="KEY=VALUE",
                      help="extra custom_data entry in metadata.yaml")
     rec.add_argument("--use-sim-time", action="store_true", help="log times from /clock")
     rec.add_argument("--compression", default="zstd", help="chunk compression: zstd, lz4, none")
-    rec.add_argument("--chunk-size", type=int, default=786432, help="chunk size in bytes")
-    rec.add_argument("--chunk-interval", type=float, default=1.0,
-                     help="close a chunk at least this often [s] (bounds the loss on a crash)")
-    rec.add_argument("--queue-depth", type=int, default=5000, help="subscription queue depth")
-    rec.add_argument("--duration", type=float, help="stop after this many seconds")
+    rec.add_argument("--chunk-size", type=_number(CHUNK_SIZE), default=786432,
+                     help=f"chunk size in bytes; {CHUNK_SIZE.describe()} (default %(default)s)")
+    rec.add_argument("--chunk-interval", type=_number(CHUNK_INTERVAL), default=1.0,
+                     help="close a chunk at least this often [s] (bounds the loss on a crash); "
+                          f"{CHUNK_INTERVAL.describe()} (default %(default)s)")
+    rec.add_argument("--queue-depth", type=_number(QUEUE_DEPTH), default=5000,
+                     help=f"subscription queue depth; {QUEUE_DEPTH.describe()} "
+                          "(default %(default)s)")
+    rec.add_argument("--stop-after", type=_number(SECONDS), metavar="SECONDS",
+                     help=f"stop after this many wall-clock seconds; {SECONDS.describe()}")
 
     play = sub.add_parser("play", help="republish a bag with its timing (node coop_player)")
     play.add_argument("bag")
-    play.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
-    play.add_argument("--start-offset", type=float, default=0.0, help="skip this much [s]")
+    play.add_argument("--rate", type=_number(RATE), default=1.0,
+                      help=f"playback speed factor; {RATE.describe()} (default %(default)s)")
+    play.add_argument("--start-offset", type=_number(START_OFFSET), default=0.0,
+                      help=f"skip this much [s]; {START_OFFSET.describe()} (default %(default)s)")
     play.add_argument("--topics", nargs="+", help="topics to replay (default: all)")
     play.add_argument("--remap", nargs="+", action="extend", default=[], metavar="OLD:=NEW")
     play.add_argument("--no-clock", action="store_true", help="do not publish /clock")
-    play.add_argument("--delay", type=float, default=0.5,
-                      help="wait this long [s] for subscribers before starting")
+    play.add_argument("--delay", type=_number(START_DELAY), default=0.5,
+                      help="wait this long [s] for subscribers before starting; "
+                           f"{START_DELAY.describe()} (default %(default)s)")
 
-    ana = sub.add_parser("analyze", help="metrics.json, report.md and figures from bags")
+    defaults = VerdictThresholds()
+    ana = sub.add_parser("analyze", help="metrics.json, report.md and figures from bags, "
+                                         "with a verdict per run (exit 2 when one failed)")
     ana.add_argument("bags", nargs="+")
     ana.add_argument("--out", required=True, help="output directory")
     ana.add_argument("--no-figures", action="store_true")
+    verdict = ana.add_argument_group("verdict (a run beyond these limits fails: exit 2)")
+    verdict.add_argument("--position-tolerance", type=_number(TOLERANCE), metavar="M",
+                         default=defaults.position_tolerance,
+                         help="largest steady object position error |(e_x, e_y)| [m]; "
+                              f"{TOLERANCE.describe()} (default %(default)s)")
+    verdict.add_argument("--orientation-tolerance", type=_number(TOLERANCE), metavar="RAD",
+                         default=defaults.orientation_tolerance,
+                         help="largest steady |e_yaw| [rad]; "
+                              f"{TOLERANCE.describe()} (default %(default)s)")
+    verdict.add_argument("--max-missed-commands", type=_number(COUNT), metavar="N",
+                         default=defaults.max_missed_commands,
+                         help="states the simulator may step on its fallback; "
+                              f"{COUNT.describe()} (default %(default)s)")
+    verdict.add_argument("--max-saturation-steps", type=_number(COUNT), metavar="N",
+                         default=defaults.max_saturation_steps,
+                         help="steps that may ask for more than the effort limit; "
+                              f"{COUNT.describe()} (default %(default)s)")
 
-    recover = sub.add_parser("recover", help="rewrite an unfinished bag into a complete one")
+    recover = sub.add_parser("recover", help="rewrite an unfinished bag into a complete one "
+                                             "(marked coop.recovered)")
     recover.add_argument("bag")
 
     info = sub.add_parser("info", help="summary of a bag")
@@ -109,6 +177,15 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
             raise BagError(f"--custom {item!r} is not KEY=VALUE")
         key, value = item.split("=", 1)
         custom[key] = value
+    if (args.switch_at is None) != (args.switch_to is None):
+        raise BagError("--switch-at and --switch-to go together: give both or neither")
+    if args.switch_to is not None and not args.switch_to.strip():
+        raise BagError("--switch-to must name a law, got ''")
+    if args.switch_at is not None and args.duration is not None and args.switch_at > args.duration:
+        raise BagError(f"--switch-at must lie in [0, {args.duration}] (the --duration), "
+                       f"got {args.switch_at}")
+    switches = [] if args.switch_at is None else [(args.switch_at, args.switch_to)]
+    custom.update(run_custom_data(args.duration, switches))
     stop = _install_stop_handlers()
     _ros_init(ros_args)
     try:
@@ -116,7 +193,7 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
                             use_sim_time=args.use_sim_time, compression=args.compression,
                             chunk_size=args.chunk_size, chunk_interval=args.chunk_interval,
                             queue_depth=args.queue_depth, exclude=args.exclude)
-        deadline = None if args.duration is None else time.monotonic() + args.duration
+        deadline = None if args.stop_after is None else time.monotonic() + args.stop_after
         try:
             _spin_until(recorder, lambda: recorder.error is not None or
                         (deadline is not None and time.monotonic() >= deadline), stop)
@@ -158,13 +235,24 @@ def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
 
 def _analyze(args: argparse.Namespace) -> int:
     from .analysis import analyze
+    from .verdicts import verdict_of
 
-    document = analyze(args.bags, args.out, figures=not args.no_figures)
-    for law, metrics in document["laws"].items():
+    thresholds = VerdictThresholds(
+        position_tolerance=args.position_tolerance, orientation_tolerance=args.orientation_tolerance,
+        max_missed_commands=args.max_missed_commands, max_saturation_steps=args.max_saturation_steps)
+    document = analyze(args.bags, args.out, figures=not args.no_figures, thresholds=thresholds)
+    failed = 0
+    for name, metrics in document["laws"].items():
+        verdict = verdict_of(metrics)
+        failed += not verdict.passed
         ss = metrics["steady_state"]
-        print(f"{law}: object_error={ss['object_error']} internal_wrench={ss['internal_wrench']} "
-              f"arm2_tip_force={ss['arm2_tip_force']}")
+        print(f"{name}: {verdict.summary()}; object_error={ss['object_error']} "
+              f"internal_wrench={ss['internal_wrench']} arm2_tip_force={ss['arm2_tip_force']}")
     print(f"wrote {args.out}/metrics.json and report.md")
+    if failed:
+        print(f"coop_bag analyze: {failed} of {len(document['laws'])} runs failed their verdict",
+              file=sys.stderr)
+        return 2
     return 0
 
 
@@ -172,8 +260,8 @@ def _recover(args: argparse.Namespace) -> int:
     from .recover import recover_bag
 
     result = recover_bag(args.bag)
-    print(f"recovered {result['messages']} messages into {args.bag} (read stopped at: "
-          f"{result['stopped']})")
+    print(f"recovered {result['messages']} messages into {args.bag}, marked coop.recovered "
+          f"(read stopped at: {result['stopped']})")
     return 0
 
 

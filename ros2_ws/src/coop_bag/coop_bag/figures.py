@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Sequence
 
@@ -25,9 +26,11 @@ _FIG_NUMBER = {"joint_space": 2, "object_space": 3}
 
 
 def figure_name_for_law(law: str) -> str:
-    """File name of a law's figure: fig2_joint_space.png, fig3_object_space.png, ..."""
+    """File name of a run's figure: fig2_joint_space.png, fig3_object_space.png, ...;
+    other characters than letters, digits, ``.``, ``_`` and ``-`` become ``_``
+    (``joint_space->object_space@1.000s`` -> ``fig_joint_space-_object_space_1.000s.png``)."""
     number = _FIG_NUMBER.get(law)
-    return f"fig{number}_{law}.png" if number else f"fig_{law}.png"
+    return f"fig{number}_{law}.png" if number else f"fig_{re.sub(r'[^A-Za-z0-9._-]', '_', law)}.png"
 
 
 def plot_joint_reference(time: np.ndarray, q_d: np.ndarray, path: Path,

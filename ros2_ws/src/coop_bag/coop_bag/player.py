@@ -18,11 +18,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
 
+from .checks import RATE, START_DELAY, START_OFFSET, TICK
 from .errors import BagError
 from .qos import playback_qos
 from .reader import open_bag
 from .schemas import message_class
-from .topics import absolute_topic
+from .topics import absolute_topic, valid_topic
 
 __all__ = ["Player", "parse_remaps", "NODE_NAME"]
 
@@ -30,7 +31,7 @@ NODE_NAME = "coop_player"
 
 
 def parse_remaps(items: Iterable[str]) -> dict[str, str]:
-    """``["old:=new", ...]`` -> {"/old": "/new"}."""
+    """``["old:=new", ...]`` -> {"/old": "/new"}; BagError unless both are valid topic names."""
     out = {}
     for item in items:
         if ":=" not in item:
@@ -38,7 +39,7 @@ def parse_remaps(items: Iterable[str]) -> dict[str, str]:
         old, new = item.split(":=", 1)
         if not old.strip() or not new.strip():
             raise BagError(f"remap {item!r} is not of the form old:=new")
-        out[absolute_topic(old)] = absolute_topic(new)
+        out[valid_topic(old, f"remap {item!r}")] = valid_topic(new, f"remap {item!r}")
     return out
 
 
@@ -53,21 +54,25 @@ class Player(Node):
     """Replay ``bag`` (directory or .mcap) once.
 
     ``done`` turns true after the last message; ``published`` counts per output topic.
+    Bad arguments raise BagError (naming the argument and its range) before the node
+    exists.
     """
 
     def __init__(self, bag: str | Path, *, rate: float = 1.0, start_offset: float = 0.0,
                  topics: Iterable[str] | None = None, remap: dict[str, str] | None = None,
                  clock: bool = True, tick: float = 0.001, start_delay: float = 0.0,
                  node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
-        if not rate > 0.0:
-            raise BagError(f"--rate must be positive, got {rate}")
-        if start_offset < 0.0:
-            raise BagError(f"--start-offset must be >= 0, got {start_offset}")
+        RATE.check("rate", rate)
+        START_OFFSET.check("start_offset", start_offset)
+        START_DELAY.check("start_delay", start_delay)
+        TICK.check("tick", tick)
+        wanted = None if topics is None else {valid_topic(t, "topics") for t in topics}
+        remapped = {valid_topic(old, "remap"): valid_topic(new, "remap")
+                    for old, new in (remap or {}).items()}
         self.bag = open_bag(bag)
         super().__init__(node_name, **node_kwargs)
         self.rate = float(rate)
-        self.remap = dict(remap or {})
-        wanted = None if topics is None else {absolute_topic(t) for t in topics}
+        self.remap = remapped
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if clock else None
         publishers: dict[int, Any] = {}
         qos_of: dict[int, QoSProfile] = {}

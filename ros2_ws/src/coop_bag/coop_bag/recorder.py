@@ -25,11 +25,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+from .checks import DISCOVERY_PERIOD, QUEUE_DEPTH
 from .errors import BagError
 from .metadata import LAW_KEY
 from .qos import qos_to_dict, recording_qos
 from .schemas import message_class
-from .topics import GRAPH_TOPICS, absolute_topic
+from .topics import GRAPH_TOPICS, valid_topic
 from .writer import DEFAULT_CHUNK_SIZE, BagWriter
 
 __all__ = ["Recorder", "NODE_NAME"]
@@ -41,7 +42,9 @@ class Recorder(Node):
     """Record topics into a new bag directory ``output``.
 
     ``topics=None`` records every topic of the graph.  ``law`` is stored as custom data
-    ``coop.control_law`` (what ``coop_bag analyze`` names the run by).
+    ``coop.control_law`` (what ``coop_bag analyze`` names the run by).  Bad arguments
+    (topic names, queue depth, discovery period, and what :class:`BagWriter` checks)
+    raise BagError before any file or ROS entity exists.
     """
 
     def __init__(self, output: str | Path, *, topics: Iterable[str] | None = None,
@@ -50,6 +53,10 @@ class Recorder(Node):
                  chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_interval: float = 1.0,
                  queue_depth: int = 5000, discovery_period: float = 0.25,
                  exclude: Iterable[str] = (), node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
+        wanted = None if topics is None else {valid_topic(t, "topics") for t in topics}
+        excluded = {valid_topic(t, "exclude") for t in exclude}
+        QUEUE_DEPTH.check("queue_depth", queue_depth)
+        DISCOVERY_PERIOD.check("discovery_period", discovery_period)
         custom = dict(custom_data or {})
         if law:
             custom[LAW_KEY] = law
@@ -60,9 +67,8 @@ class Recorder(Node):
         if use_sim_time:
             overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))
         super().__init__(node_name, parameter_overrides=overrides, **node_kwargs)
-        self._all = topics is None
-        self._wanted = None if topics is None else {absolute_topic(t) for t in topics}
-        self._exclude = {absolute_topic(t) for t in exclude}
+        self._wanted = wanted
+        self._exclude = excluded
         self._depth = int(queue_depth)
         self._queue: collections.deque = collections.deque()
         self._subs: dict[str, Any] = {}

@@ -1,6 +1,12 @@
 """``coop_bag recover``: rewrite an unfinished MCAP file (recorder killed, power lost)
 into a complete bag: every message of its completed chunks, with summary, indexes and
-``metadata.yaml``."""
+``metadata.yaml``.
+
+The new file is written beside the old one (a hidden directory in the bag) and then
+renamed over it, so the original stays whole until its replacement is complete;
+``metadata.yaml`` is rewritten from what the new file holds (counts, start, duration)
+and its custom data gain ``coop.recovered: "true"``: the run may be incomplete.
+"""
 from __future__ import annotations
 
 import shutil
@@ -12,7 +18,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from .errors import BagError
-from .metadata import METADATA_FILE
+from .metadata import METADATA_FILE, RECOVERED_KEY, read_metadata
 from .reader import MCAP_MAGIC, resolve_mcap
 from .writer import BagWriter
 
@@ -57,19 +63,38 @@ def _offered_qos(channel: Channel) -> list[dict[str, Any]]:
     return value if isinstance(value, list) else []
 
 
+def _listed_custom_data(bag_dir: Path, file_name: str) -> dict[str, str]:
+    """The custom data of the metadata.yaml beside the file (none when it is absent or
+    unreadable: it is rewritten); BagError when it describes other files."""
+    if not (bag_dir / METADATA_FILE).exists():
+        return {}
+    try:
+        info = read_metadata(bag_dir)
+    except BagError:
+        return {}
+    listed = info.get("relative_file_paths") or []
+    if listed and listed != [file_name]:
+        raise BagError(f"{bag_dir / METADATA_FILE} lists {listed}, not only {file_name}; "
+                       f"move the file into a directory of its own to recover it")
+    custom = info.get("custom_data")
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
+
+
 def recover_bag(path: str | Path) -> dict[str, Any]:
     """Rewrite the bag at ``path`` (directory or .mcap) in place; returns a summary
     ``{"messages": n, "topics": {...}, "stopped": reason}``."""
-    mcap_path, directory = resolve_mcap(path)
-    if mcap_path.stat().st_size == 0:
+    mcap_path, _ = resolve_mcap(path)
+    size = mcap_path.stat().st_size
+    if size == 0:
         raise BagError(f"{mcap_path}: empty file, nothing to recover")
+    bag_dir = mcap_path.parent
+    listed = _listed_custom_data(bag_dir, mcap_path.name)
     schemas, channels, messages, metadata, stopped = scan_unfinished(mcap_path)
-    bag_dir = directory if directory is not None else mcap_path.parent
-    tmp_dir = bag_dir.parent / f".{bag_dir.name}.recovering"
-    if tmp_dir.exists():
-        shutil.rmtree(tmp_dir)
-    custom = dict(metadata.get("coop_bag", {}))
-    writer = BagWriter(tmp_dir, custom_data=custom, min_free_bytes=0, chunk_interval=None,
+    custom = {**metadata.get("coop_bag", {}), **listed, RECOVERED_KEY: "true"}
+    work = bag_dir / f".{mcap_path.name}.recovering"
+    if work.exists():
+        shutil.rmtree(work)  # what an interrupted recover left
+    writer = BagWriter(work, custom_data=custom, min_free_bytes=size, chunk_interval=None,
                        file_name=mcap_path.name)
     try:
         ids: dict[int, int] = {}
@@ -84,12 +109,12 @@ def recover_bag(path: str | Path) -> dict[str, Any]:
                 writer.write(ids[message.channel_id], message.data, message.log_time,
                              message.publish_time)
         writer.close()
+        (work / mcap_path.name).replace(mcap_path)
+        (work / METADATA_FILE).replace(bag_dir / METADATA_FILE)
     except BaseException:
-        writer.abort()
-        shutil.rmtree(tmp_dir, ignore_errors=True)
+        if not writer.closed:
+            writer.abort()
         raise
-    (tmp_dir / mcap_path.name).replace(mcap_path)
-    if directory is not None or not (bag_dir / METADATA_FILE).exists():
-        (tmp_dir / METADATA_FILE).replace(bag_dir / METADATA_FILE)
-    shutil.rmtree(tmp_dir, ignore_errors=True)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     return {"messages": writer.message_count, "topics": writer.topic_counts(), "stopped": stopped}

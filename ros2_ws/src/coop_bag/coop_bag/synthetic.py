@@ -8,7 +8,14 @@ way, and arm 2's force has one spike of norm ``peak`` at ``peak_time``.  So the 
 state over the last 0.2 s is exactly ``error``, ``internal`` and ``arm2``, and the peak
 is ``peak`` (when larger than |arm2|).  With ``full_graph`` the bag also holds the other
 topics of the graph at their rates (joint states, commands, twist, arm 1's wrench,
-controller error and clock at 1 kHz, markers at 30 Hz, diagnostics at 10 Hz).
+controller error and clock at 1 kHz, markers at 30 Hz, diagnostics at 10 Hz with a
+``coop_sim`` status: ``missed_commands`` and ``saturation_steps`` 0 unless
+``diagnostics`` says otherwise).
+
+Runs off the happy path: ``nan_after`` makes the joint states, object pose and
+wrenches NaN from that time on (a diverged run, with ``diagnostics`` holding
+``("diverged", "true")``); ``custom_data`` adds the run's custom data (e.g.
+``coop.duration``, ``coop.switches``) to the law.
 """
 from __future__ import annotations
 
@@ -22,7 +29,7 @@ from .analysis import desired_object_pose, nominal_model
 from .metadata import LAW_KEY
 from .qos import qos_to_dict, recording_qos
 from .series import RunSeries
-from .writer import BagWriter
+from .writer import DEFAULT_CHUNK_SIZE, BagWriter
 
 __all__ = ["SyntheticRun", "synthetic_series", "write_synthetic_bag"]
 
@@ -43,6 +50,9 @@ class SyntheticRun:
     peak_time: float = 0.25
     joint_motion: tuple[float, ...] = (-0.3, 0.2, 0.1, 0.25, -0.2, -0.05)
     t0_ns: int = 0
+    nan_after: float | None = None
+    diagnostics: tuple[tuple[str, str], ...] = ()
+    custom_data: tuple[tuple[str, str], ...] = ()
 
 
 def _ramp(t: np.ndarray, settle: float) -> np.ndarray:
@@ -74,6 +84,9 @@ def synthetic_series(run: SyntheticRun = SyntheticRun(), model: Any | None = Non
     if spike < len(force):
         force[spike] = run.peak * direction
     internal = ramp * np.asarray(run.internal)
+    if run.nan_after is not None:
+        diverged = t >= run.nan_after
+        pose[diverged] = force[diverged] = internal[diverged] = np.nan
     return RunSeries(law=run.law, reference_time=t, reference_positions=q_d, pose_time=t.copy(),
                      pose=pose, arm2_time=t.copy(), arm2_force=force, internal_time=t.copy(),
                      internal_wrench=internal, reference_velocities=sd[:, None] * dq,
@@ -114,7 +127,8 @@ def _stamp(msg: Any, ns: int) -> None:
 
 def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
                         full_graph: bool = False, model: Any | None = None,
-                        compression: str = "zstd") -> RunSeries:
+                        compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE
+                        ) -> RunSeries:
     """Write the synthetic run as a bag at ``path``; returns its in-memory series."""
     from builtin_interfaces.msg import Duration
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -126,8 +140,8 @@ def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
     from visualization_msgs.msg import Marker, MarkerArray
 
     series = synthetic_series(run, model)
-    bag = BagWriter(path, custom_data={LAW_KEY: run.law}, compression=compression,
-                    chunk_interval=None)
+    bag = BagWriter(path, custom_data={LAW_KEY: run.law, **dict(run.custom_data)},
+                    compression=compression, chunk_size=chunk_size, chunk_interval=None)
     volatile = [qos_to_dict(recording_qos(True, False, 10))]
     latched = [qos_to_dict(recording_qos(True, True, 1))]
     ch = {name: bag.add_topic(name, type_name, latched if name == "/joint_reference" else volatile)
@@ -153,6 +167,8 @@ def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
     def write(cid: int, msg: Any, ns: int) -> None:
         bag.write(cid, trim(cid, types[cdr_of[cid]], serialize_message(msg)), ns)
 
+    statuses = {"coop_sim": {"missed_commands": "0", "saturation_steps": "0", **dict(run.diagnostics)},
+                "coop_controller": {"loop_ms": "1.0"}}
     t0 = run.t0_ns
     times = t0 + np.round(series.pose_time * 1e9).astype(np.int64)
     traj = JointTrajectory()
@@ -187,6 +203,8 @@ def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
         if not full_graph:
             continue
         q = series.reference_positions[k].tolist()
+        if run.nan_after is not None and series.pose_time[k] >= run.nan_after:
+            q = [float("nan")] * len(q)
         state = JointState(name=names, position=q, velocity=[0.0] * 6, effort=[1.0] * 6)
         _stamp(state, ns)
         write(ch["/joint_states"], state, ns)
@@ -207,9 +225,10 @@ def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
         if k % 100 == 0:
             diag = DiagnosticArray()
             _stamp(diag, ns)
-            diag.status = [DiagnosticStatus(name=f"coop/{n}", message="ok", hardware_id="sim",
-                                            values=[KeyValue(key="loop_ms", value="1.0")])
-                           for n in ("sim", "controller")]
+            diag.status = [DiagnosticStatus(name=name, message="ok", hardware_id="synthetic",
+                                            values=[KeyValue(key=key, value=value)
+                                                    for key, value in values.items()])
+                           for name, values in statuses.items()]
             write(ch["/diagnostics"], diag, ns)
         if k % 33 == 0:
             markers = MarkerArray()

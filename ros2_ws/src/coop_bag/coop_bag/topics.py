@@ -7,7 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["GraphTopic", "GRAPH_TOPICS", "absolute_topic"]
+from .errors import BagError
+
+__all__ = ["GraphTopic", "GRAPH_TOPICS", "absolute_topic", "valid_topic"]
 
 
 @dataclass(frozen=True)
@@ -40,3 +42,18 @@ def absolute_topic(name: str) -> str:
     """``name`` resolved in the root namespace (``object/pose`` -> ``/object/pose``)."""
     name = name.strip()
     return name if name.startswith("/") else "/" + name
+
+
+def valid_topic(name: str, what: str = "topic") -> str:
+    """``name`` resolved in the root namespace, or BagError when it is no valid ROS 2
+    topic name (``what`` says where it came from: ``--remap /a:=/b``, ...)."""
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+
+    full = absolute_topic(name)
+    try:
+        validate_full_topic_name(full)
+    except InvalidTopicNameException as exc:
+        reason = str(exc).split("\n")[0].removeprefix("Invalid topic name: ").rstrip(":")
+        raise BagError(f"{what}: {name!r} is not a valid ROS topic name ({reason})") from None
+    return full

@@ -12,14 +12,17 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from .checks import CHUNK_INTERVAL, CHUNK_SIZE, FREE_BYTES
 from .errors import BagError
-from .metadata import TopicRecord, build_metadata, dump_metadata, write_metadata
+from .metadata import (TopicRecord, build_metadata, dump_metadata, parse_run_data,
+                       write_metadata)
 from .qos import dump_qos_list
 from .schemas import full_message_definition, type_hash
 
@@ -83,6 +86,10 @@ class _UnbufferedFile:
 class BagWriter:
     """A bag being written.  Not thread safe: use it from one thread.
 
+    The arguments (chunk size and interval, free space, the run's custom data) and
+    the output place are checked before anything is created: BagError names the
+    argument and its allowed range, or what is wrong with the place.
+
     >>> bag = BagWriter("runs/joint_space", custom_data={"coop.control_law": "joint_space"})
     >>> cid = bag.add_topic("/object/pose", "geometry_msgs/msg/PoseStamped", [qos_dict])
     >>> bag.write(cid, cdr_bytes, log_time_ns)
@@ -98,6 +105,11 @@ class BagWriter:
         if compression not in available_compressions():
             raise BagError(f"compression {compression!r} not available; "
                            f"choose one of {', '.join(available_compressions())}")
+        CHUNK_SIZE.check("chunk_size", chunk_size)
+        if chunk_interval is not None:
+            CHUNK_INTERVAL.check("chunk_interval", chunk_interval)
+        FREE_BYTES.check("min_free_bytes", min_free_bytes)
+        parse_run_data(self.custom_data)
         self._check_output(min_free_bytes)
         try:
             self.path.mkdir(parents=True)
@@ -123,19 +135,28 @@ class BagWriter:
 
     # -- set up -------------------------------------------------------------------------
     def _check_output(self, min_free_bytes: int) -> None:
-        if self.path.exists():
+        """Refuse an output that exists, a place that is no writable directory (tried
+        with a directory made and removed at once: permission bits say nothing to root,
+        and /proc looks writable) and a disk with less than ``min_free_bytes`` free."""
+        if self.path.exists() or self.path.is_symlink():
             raise BagError(f"output {self.path} already exists; choose a new directory")
         parent = self.path.absolute().parent
         while not parent.exists() and parent != parent.parent:
             parent = parent.parent
         if not parent.is_dir():
             raise BagError(f"cannot create bag {self.path}: {parent} is not a directory")
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise BagError(f"cannot create bag {self.path}: {parent} is not writable")
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".coop_bag-probe-", dir=parent))
+        except OSError as exc:
+            if exc.errno == errno.ENOSPC:
+                raise BagError(f"cannot create bag {self.path}: no space left on the disk "
+                               f"of {parent}") from None
+            raise BagError(f"cannot create bag {self.path}: {parent} is not a writable "
+                           f"directory ({exc.strerror or exc})") from None
         free = shutil.disk_usage(parent).free
         if free < min_free_bytes:
-            raise BagError(f"cannot record to {self.path}: only {free} bytes free on its disk "
-                           f"(need at least {min_free_bytes})")
+            raise BagError(f"cannot record to {self.path}: no space: only {free} bytes free "
+                           f"on the disk of {parent} (need at least {min_free_bytes})")
 
     def _start_file(self) -> None:
         self._writer.start(profile="ros2", library=LIBRARY)

@@ -1,0 +1,199 @@
+"""Options off the happy path: `coop_bag record` and `coop_bag play` refuse nonsense
+numbers (0, negative, nan, inf), bad topic names and impossible places with one line
+naming the option (or the cause) and its allowed range, exit status 1, no traceback,
+and before anything is created or started; the Python API (BagWriter, Recorder,
+Player) refuses the same before any file or node exists.  `record --duration` and
+`--switch-at/--switch-to` become the run's custom data."""
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+from test_bag_helpers import COOP_BAG, assert_one_line_error, ros_env, run_cli, wait_for
+from coop_bag.errors import BagError
+from coop_bag.metadata import DURATION_KEY, SWITCHES_KEY, run_custom_data
+from coop_bag.player import Player, parse_remaps
+from coop_bag.recorder import Recorder
+from coop_bag.writer import BagWriter
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("options") / "small"
+    BagWriter(path).close()
+    return path
+
+
+@pytest.mark.parametrize("option, value, allowed", [
+    ("--chunk-size", "0", "an integer in [1, 1073741824]"),
+    ("--chunk-size", "-4096", "an integer in [1, 1073741824]"),
+    ("--chunk-size", "lots", "an integer in [1, 1073741824]"),
+    ("--chunk-interval", "-1", "a finite number > 0"),
+    ("--chunk-interval", "0", "a finite number > 0"),
+    ("--chunk-interval", "nan", "a finite number > 0"),
+    ("--chunk-interval", "inf", "a finite number > 0"),
+    ("--queue-depth", "0", "an integer in [1, 100000]"),
+    ("--queue-depth", "2.5", "an integer in [1, 100000]"),
+    ("--duration", "nan", "a finite number > 0"),
+    ("--duration", "-2", "a finite number > 0"),
+    ("--switch-at", "inf", "a finite number >= 0"),
+    ("--stop-after", "0", "a finite number > 0"),
+])
+def test_record_refuses_nonsense_numbers_before_creating_anything(tmp_path, option, value, allowed):
+    out = tmp_path / "bag"
+    result = run_cli("record", "-o", str(out), option, value)
+    assert_one_line_error(result, option, allowed, value)
+    assert not out.exists()
+
+
+def test_record_switch_options_go_together_and_lie_within_the_duration(tmp_path):
+    out = tmp_path / "bag"
+    assert_one_line_error(run_cli("record", "-o", str(out), "--switch-at", "1"),
+                          "--switch-at and --switch-to go together")
+    assert_one_line_error(run_cli("record", "-o", str(out), "--switch-to", "object_space"),
+                          "--switch-at and --switch-to go together")
+    assert_one_line_error(run_cli("record", "-o", str(out), "--duration", "2", "--switch-at", "3",
+                                  "--switch-to", "object_space"), "--switch-at", "[0, 2.0]")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"chunk_size": 0}, "chunk_size must be an integer in [1, 1073741824], got 0"),
+    ({"chunk_size": 1.5}, "chunk_size must be an integer"),
+    ({"chunk_size": True}, "chunk_size must be an integer"),
+    ({"chunk_interval": -1.0}, "chunk_interval must be a finite number > 0, got -1.0"),
+    ({"chunk_interval": math.nan}, "chunk_interval must be a finite number > 0, got nan"),
+    ({"chunk_interval": math.inf}, "chunk_interval must be a finite number > 0, got inf"),
+    ({"min_free_bytes": -1}, "min_free_bytes must be an integer >= 0"),
+    ({"custom_data": {DURATION_KEY: "abc"}}, "coop.duration must be a finite number > 0"),
+    ({"custom_data": {SWITCHES_KEY: "[[1.0, 2]]"}}, "coop.switches law must be a non-empty string"),
+    ({"custom_data": {DURATION_KEY: "1.0", SWITCHES_KEY: '[[2.0, "object_space"]]'}},
+     "allowed: [0, 1.0]"),
+])
+def test_writer_api_refuses_bad_arguments_before_creating_anything(tmp_path, kwargs, words):
+    with pytest.raises(BagError) as caught:
+        BagWriter(tmp_path / "bag", **kwargs)
+    assert words in str(caught.value)
+    assert not (tmp_path / "bag").exists()
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"queue_depth": 0}, "queue_depth must be an integer in [1, 100000], got 0"),
+    ({"queue_depth": math.inf}, "queue_depth must be an integer"),
+    ({"discovery_period": 0.0}, "discovery_period must be a finite number > 0"),
+    ({"chunk_size": -1}, "chunk_size must be an integer"),
+    ({"topics": ["bad name"]}, "topics: 'bad name' is not a valid ROS topic name"),
+    ({"exclude": ["/x/"]}, "exclude: '/x/' is not a valid ROS topic name"),
+])
+def test_recorder_api_refuses_bad_arguments_before_any_file_or_node(context, tmp_path, kwargs, words):
+    import rclpy
+    probe = rclpy.create_node("bag_options_probe", context=context)
+    try:
+        with pytest.raises(BagError) as caught:
+            Recorder(tmp_path / "bag", context=context, **kwargs)
+        assert words in str(caught.value)
+        assert not (tmp_path / "bag").exists()
+        assert "coop_recorder" not in probe.get_node_names()
+    finally:
+        probe.destroy_node()
+
+
+def test_recording_into_an_existing_directory_says_it_exists(tmp_path):
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "keep.txt").write_text("precious")
+    assert_one_line_error(run_cli("record", "-o", str(taken)), str(taken), "already exists")
+    assert [p.name for p in taken.iterdir()] == ["keep.txt"]
+
+
+def test_recording_into_proc_says_not_a_writable_directory_not_bytes_free():
+    with pytest.raises(BagError, match="/proc is not a writable directory") as caught:
+        BagWriter("/proc/coop_bag_test_bag")
+    assert "bytes free" not in str(caught.value)
+    line = assert_one_line_error(run_cli("record", "-o", "/proc/coop_bag_test_bag"),
+                                 "/proc is not a writable directory")
+    assert "bytes free" not in line
+
+
+def test_recording_onto_a_full_disk_says_no_space(tmp_path):
+    with pytest.raises(BagError, match="no space: only .* bytes free"):
+        BagWriter(tmp_path / "bag", min_free_bytes=2**62)
+    assert not (tmp_path / "bag").exists()
+    assert list(tmp_path.iterdir()) == []     # the writability probe left nothing behind
+
+
+@pytest.mark.parametrize("option, value, allowed", [
+    ("--rate", "inf", "a finite number in (0, 1000000]"),
+    ("--rate", "nan", "a finite number in (0, 1000000]"),
+    ("--rate", "0", "a finite number in (0, 1000000]"),
+    ("--rate", "-2", "a finite number in (0, 1000000]"),
+    ("--start-offset", "-1", "a finite number in [0, 1000000000]"),
+    ("--start-offset", "inf", "a finite number in [0, 1000000000]"),
+    ("--delay", "nan", "a finite number >= 0"),
+])
+def test_play_refuses_nonsense_numbers_before_starting(bag, option, value, allowed):
+    assert_one_line_error(run_cli("play", str(bag), option, value), option, allowed)
+
+
+@pytest.mark.parametrize("remap, words", [
+    ("/chatter:=bad name", "'bad name' is not a valid ROS topic name"),
+    ("/chatter:=/a//b", "must not contain repeated '/'"),
+    ("/chatter:=/9lives", "must not have a token that starts with a number"),
+    ("/chatter", "is not of the form old:=new"),
+])
+def test_play_remap_to_an_invalid_topic_name_is_a_one_line_error(bag, remap, words):
+    assert_one_line_error(run_cli("play", str(bag), "--remap", remap), "remap", words)
+    with pytest.raises(BagError, match="remap"):
+        parse_remaps([remap])
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"rate": math.inf}, "rate must be a finite number in (0, 1000000], got inf"),
+    ({"rate": math.nan}, "rate must be a finite number in (0, 1000000], got nan"),
+    ({"rate": 0.0}, "rate must be"),
+    ({"start_offset": -1.0}, "start_offset must be a finite number in [0, 1000000000]"),
+    ({"remap": {"/chatter": "/not ok"}}, "remap: '/not ok' is not a valid ROS topic name"),
+    ({"topics": ["/x/"]}, "topics: '/x/' is not a valid ROS topic name"),
+])
+def test_player_api_refuses_bad_arguments_before_the_node_exists(context, bag, kwargs, words):
+    import rclpy
+    probe = rclpy.create_node("bag_options_probe", context=context)
+    try:
+        with pytest.raises(BagError) as caught:
+            Player(bag, context=context, **kwargs)
+        assert words in str(caught.value)
+        assert "coop_player" not in probe.get_node_names()
+    finally:
+        probe.destroy_node()
+
+
+def test_record_duration_and_switch_become_the_runs_custom_data(tmp_path):
+    out = tmp_path / "switched"
+    proc = subprocess.Popen([COOP_BAG, "record", "-o", str(out), "--topics", "/bag_options/none",
+                             "--law", "joint_space", "--duration", "2.0", "--switch-at", "1.0",
+                             "--switch-to", "object_space"], env=ros_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert wait_for(lambda: any(out.glob("*.mcap")), 30), proc.poll()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=20)
+    assert proc.returncode == 0
+    custom = yaml.safe_load((out / "metadata.yaml").read_text())[
+        "rosbag2_bagfile_information"]["custom_data"]
+    assert custom == {"coop.control_law": "joint_space", DURATION_KEY: "2.0",
+                      SWITCHES_KEY: '[[1.0, "object_space"]]'}
+
+
+def test_the_python_api_takes_the_same_custom_data(tmp_path):
+    data = run_custom_data(2.0, [(1.0, "object_space")])
+    assert data == {DURATION_KEY: "2.0", SWITCHES_KEY: '[[1.0, "object_space"]]'}
+    BagWriter(tmp_path / "bag", custom_data=data).close()
+    custom = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())[
+        "rosbag2_bagfile_information"]["custom_data"]
+    assert custom == data
