@@ -112,3 +112,42 @@ def test_a_run_far_from_its_goal_fails_its_verdict_with_exit_2(capfd):
     assert main(["run", "--law", "object_space", "--true-radius", "1.0"]) == 2
     out = capfd.readouterr().out
     assert "FAILED (" in out and "object error" in out
+
+
+def test_processes_with_a_copy_of_the_shipped_file_run_and_label_the_law_asked_for(tmp_path):
+    """The repro of the wrong-law finding: ``--params COPY`` no longer lets the file's
+    node sections beat the runner's ``-p`` (law, autostart, duration)."""
+    import json
+    copy = tmp_path / "copy.yaml"
+    copy.write_text(default_parameter_file().read_text())
+    result = case_study("run", "--law", "object_space", "--processes", "--params", str(copy),
+                        "--record", str(tmp_path / "X"), timeout=240)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "case study (object_space): 2.000 s simulated" in result.stdout
+    analysed = subprocess.run([str(VENV_BIN / "coop_bag"), "analyze", str(tmp_path / "X"),
+                               "--out", str(tmp_path / "report")], capture_output=True, text=True,
+                              timeout=120)
+    assert analysed.returncode == 0, analysed.stderr
+    entry = json.loads((tmp_path / "report" / "metrics.json").read_text())["laws"]["object_space"]
+    fx, fy, _ = entry["steady_state"]["internal_wrench"]
+    assert (fx * fx + fy * fy) ** 0.5 < 5.0       # the object-space law's squeeze, not 301 N
+    assert entry["verdict"]["passed"] and entry["facts"]["simulated_s"] == pytest.approx(2.0)
+
+
+def test_a_switch_run_is_recorded_as_such_and_analysed_beside_a_run_of_its_first_law(tmp_path):
+    import json
+    assert main(["run", "--law", "joint_space", "--record", str(tmp_path / "plain")]) == 0
+    assert main(["run", "--law", "joint_space", "--switch-at", "1.0", "--switch-to", "object_space",
+                 "--record", str(tmp_path / "switched")]) == 0
+    from coop_bag.analysis import analyze
+    document = analyze([tmp_path / "plain", tmp_path / "switched"], tmp_path / "out", figures=False)
+    assert set(document["laws"]) == {"joint_space", "joint_space->object_space@1.000s"}
+    switched = document["laws"]["joint_space->object_space@1.000s"]
+    (switch,) = switched["switches"]
+    assert (switch["time_s"], switch["from"], switch["to"]) == (1.0, "joint_space", "object_space")
+    # before the switch: the joint-space squeeze of the plain run; after: the object-space one
+    plain = document["laws"]["joint_space"]["steady_state"]["internal_wrench"]
+    assert switch["before"]["internal_wrench"][0] > 100.0 and plain[0] > 100.0
+    assert abs(switched["steady_state"]["internal_wrench"][0]) < 5.0
+    first_line = (tmp_path / "out" / "report.md").read_text().splitlines()[0]
+    assert "switch" in first_line.lower()

@@ -1,6 +1,7 @@
 """Shared helpers of the tests/test_faults_*.py modules that run nodes as OS processes
 (the installed executables, as ``ros2 run`` would): starting and stopping them, and a
-listener node in the test process.  No tests here."""
+listener node in the test process; and a probe of every node's diagnostics (level,
+message, values).  No tests here."""
 from __future__ import annotations
 
 import subprocess
@@ -64,6 +65,25 @@ class Listener(Node):
 
     def steps(self) -> int:
         return int(self.last().get("steps", "0"))
+
+
+class StatusProbe(Node):
+    """Every node's diagnostics in this process: per status name, the (level,
+    message, values) of each message, oldest first."""
+
+    def __init__(self, context, name: str = "status_probe") -> None:
+        super().__init__(name, context=context)
+        self.statuses: dict[str, list[tuple[bytes, str, dict[str, str]]]] = {}
+        self.subscription = self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics,
+                                                     RELIABLE)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            self.statuses.setdefault(status.name, []).append(
+                (status.level, status.message, {kv.key: kv.value for kv in status.values}))
+
+    def last(self, name: str) -> tuple[bytes, str, dict[str, str]]:
+        return self.statuses[name][-1]
 
 
 class ProcessGraph:

@@ -4,7 +4,8 @@
 controller nodes in their own rclpy context (so tests can build several graphs),
 plus any extra nodes (a recorder), waits until every subscriber has discovered its
 publishers and the controller holds the reference, then starts the simulator and
-spins until it has run ``duration`` seconds of simulated time.
+spins until it has finished: run ``duration`` seconds of simulated time, or
+diverged (``sim_node.diverged``: the run ends at the last good state).
 
 A law switch requested for time T is applied between two callbacks, right after the
 simulator publishes the first state with t_k >= T and before the controller answers
@@ -110,7 +111,8 @@ class InProcessGraph:
 
     def run(self, switches: Iterable[tuple[float, str]] = (), timeout: float = 600.0,
             progress: Callable[[float], None] | None = None, startup_timeout: float = 30.0) -> None:
-        """Start the simulator once the graph is discovered; run to ``duration``.
+        """Start the simulator once the graph is discovered; run until it finishes, at
+        ``duration`` or at a divergence (then ``self.sim_node.diverged`` is true).
 
         ``switches``: (time, law) pairs applied as the module docstring says;
         ``progress(t)`` is called with the simulated time now and then.

@@ -22,9 +22,18 @@ and effort, stamped with the joint state it answers), ``controller/object_space_
   round((t - t0) / dt), held before the start and after the end.
 - ``joint_states`` is read and ``effort_commands`` written as CDR bytes
   (:class:`coop_model.cdr.JointStateCodec`): the 1 kHz path builds no message objects.
+- Refused inputs change nothing and are counted on ``diagnostics`` (level WARN from
+  the first one on, ``last_rejection`` the newest reason): references
+  (``rejected_references``: wrong joints or sizes, non-finite, unevenly timed, or
+  beyond :data:`MAX_REFERENCE_POSITION`, :data:`MAX_REFERENCE_VELOCITY`,
+  :data:`MAX_REFERENCE_ACCELERATION`; the previous reference stays in force),
+  states (``rejected_states``: undecodable, other joints or order, non-finite, a
+  non-finite wrist wrench, or a state at which the law fails or returns a
+  non-finite torque: not answered) and parameter changes (``rejected_parameters``).
 """
 from __future__ import annotations
 
+import math
 import struct
 import time
 from typing import Any, Mapping, NamedTuple
@@ -33,6 +42,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -43,15 +53,26 @@ from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
                                    require_scalar)
 from coop_model.rolling import RollingSamples
-from coop_model.ros_support import (SHARED_PARAMETERS, DiagnosticsMessage, ParameterSpec, Throttle,
-                                    declare_parameters, guard_parameter_updates, run_node)
+from coop_model.ros_support import (SHARED_PARAMETERS, DiagnosticsMessage, ParameterSpec, Rejections,
+                                    Throttle, declare_parameters, guard_parameter_updates, run_node)
 
 from .laws import ControlLaw, Measurement, Reference, UnknownLawError, make_law
 from .soft_start import SoftStart
 
-__all__ = ["ControllerNode", "main"]
+__all__ = ["ControllerNode", "MAX_REFERENCE_POSITION", "MAX_REFERENCE_VELOCITY",
+           "MAX_REFERENCE_ACCELERATION", "main"]
 
 MODES = ("lock_step", "real_time")
+#: joints per arm on the graph's topics (JOINT_NAMES)
+ARM_JOINTS = len(JOINT_NAMES) // 2
+#: Bounds of an accepted joint reference.  Positions: one turn either way [rad]; every
+#: configuration of a revolute joint has an angle within it (the case study's
+#: reference stays within 3 rad).  Velocities [rad/s] and accelerations [rad/s^2]:
+#: about ten and a hundred times the case study's peaks (9 rad/s, 81 rad/s^2), far
+#: beyond what the arms can follow.  A reference past them is a unit or encoding error.
+MAX_REFERENCE_POSITION = 2.0 * math.pi
+MAX_REFERENCE_VELOCITY = 100.0
+MAX_REFERENCE_ACCELERATION = 1e4
 _MUTABLE_SHARED = ("gains.kp", "gains.kd", "gains.k_object", "gains.kf", "gains.ki",
                    "gains.force_integral_limit", "gains.squeeze")
 
@@ -84,6 +105,9 @@ def _time(stamp_ns: int) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
+_NAMES_REASON = f"joint_states names are not {', '.join(JOINT_NAMES)} in this order"
+
+
 class _State(NamedTuple):
     """A received joint state (decoded from its CDR bytes: ~3 us instead of ~35 us)."""
 
@@ -94,24 +118,34 @@ class _State(NamedTuple):
 
 
 class _Plan:
-    """The received reference as arrays."""
+    """The received reference as arrays; ValueError (naming the point and joint) for
+    one the controller must not follow (module docstring)."""
 
     def __init__(self, msg: JointTrajectoryMsg) -> None:
         if list(msg.joint_names) != list(JOINT_NAMES):
             raise ValueError(f"joint_reference names {list(msg.joint_names)} are not {list(JOINT_NAMES)}")
         if not msg.points:
             raise ValueError("joint_reference has no points")
+        n = len(JOINT_NAMES)
+        for k, p in enumerate(msg.points):
+            sizes = (len(p.positions), len(p.velocities), len(p.accelerations))
+            if sizes != (n, n, n):
+                raise ValueError(f"joint_reference point {k} carries {sizes[0]} positions, {sizes[1]} "
+                                 f"velocities and {sizes[2]} accelerations; every point needs {n} of each")
         offsets = np.array([_stamp_ns(p.time_from_start) for p in msg.points], dtype=np.int64)
         self.t0_ns = _stamp_ns(msg.header.stamp) + int(offsets[0])   # the first point's time
         self.q = np.array([p.positions for p in msg.points], dtype=float)
         self.qd = np.array([p.velocities for p in msg.points], dtype=float)
         self.qdd = np.array([p.accelerations for p in msg.points], dtype=float)
-        n = len(JOINT_NAMES)
-        if any(a.shape != (len(offsets), n) for a in (self.q, self.qd, self.qdd)):
-            raise ValueError("joint_reference points must each carry 6 positions, velocities "
-                             "and accelerations")
         if not all(np.isfinite(a).all() for a in (self.q, self.qd, self.qdd)):
             raise ValueError("joint_reference holds non-finite values")
+        for label, values, bound, unit in (("position", self.q, MAX_REFERENCE_POSITION, "rad"),
+                                           ("velocity", self.qd, MAX_REFERENCE_VELOCITY, "rad/s"),
+                                           ("acceleration", self.qdd, MAX_REFERENCE_ACCELERATION, "rad/s^2")):
+            k, i = np.unravel_index(np.argmax(np.abs(values)), values.shape)
+            if abs(values[k, i]) > bound:
+                raise ValueError(f"joint_reference point {k} asks {JOINT_NAMES[i]} for a {label} of "
+                                 f"{values[k, i]:.6g} {unit}, beyond the bound of ±{bound:.6g} {unit}")
         self.dt_ns = int(offsets[1] - offsets[0]) if len(offsets) > 1 else 1
         if self.dt_ns <= 0 or (len(offsets) > 1 and np.any(np.diff(offsets) != self.dt_ns)):
             raise ValueError("joint_reference points must be evenly spaced in increasing time_from_start")
@@ -137,7 +171,10 @@ class ControllerNode(Node):
         self._warn = Throttle(1.0)
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)
-        guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_parameters = guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_references = Rejections()
+        self._rejected_states = Rejections()
+        self._last_rejection = ""      # the newest refusal of any kind, with its kind
         self._plan: _Plan | None = None
         self._state: _State | None = None
         #: the newest wrist wrench of each arm: (stamp ns, (fx, fy, tz))
@@ -145,7 +182,6 @@ class ControllerNode(Node):
         self._answered_ns = -1
         self.commands = 0
         self.law_switches = 0
-        self.rejected_states = 0
         self._compute_us = RollingSamples(1000)
         self._diagnostics = DiagnosticsMessage("coop_controller", "controller")
         self._codec = cdr.JointStateCodec(JOINT_NAMES)    # joint_states in, effort_commands out
@@ -162,11 +198,19 @@ class ControllerNode(Node):
         self._subscribe_wrenches(self._law)
         self._error = Vector3Stamped()
         self._error.header.frame_id = "world"
+        # a refused parameter change is counted by the guard once _apply has raised:
+        # reported by this one-shot timer, just after
+        self._refusal_report = self.create_timer(1e-3, self._report_refusal, autostart=False,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"{self._mode} controller, law {self._law.name}")
 
     # ----------------------------------------------------------------- parameters
     def _build_law(self, values: Mapping[str, Any]) -> ControlLaw:
         shared = CaseStudyParameters.from_parameters(values)
+        if shared.arm.link_lengths.size != ARM_JOINTS:
+            raise ParameterError(f"parameter 'arm.link_lengths' must have {ARM_JOINTS} values, one per "
+                                 f"joint of each arm on the graph's topics ({', '.join(JOINT_NAMES)}), "
+                                 f"got {shared.arm.link_lengths.size}")
         name = values["control_law"]
         model = self._model or CooperativeModel.from_parameters(shared)
         self._model = model
@@ -205,9 +249,14 @@ class ControllerNode(Node):
             self._wrench_subscriptions, self._wrenches = [], [None, None]
 
     def _apply(self, candidate: Mapping[str, Any]) -> None:
-        duration = require_scalar(candidate, "soft_start_time")
-        threshold = require_scalar(candidate, "soft_start_threshold", nonnegative=True)
-        law = self._build_law(candidate)
+        try:
+            duration = require_scalar(candidate, "soft_start_time")
+            threshold = require_scalar(candidate, "soft_start_threshold", nonnegative=True)
+            law = self._build_law(candidate)
+        except ValueError as exc:
+            self._last_rejection = f"parameter change: {exc}"
+            self._refusal_report.reset()
+            raise
         self._soft.duration, self._soft.threshold = duration, threshold
         self._subscribe_wrenches(law)
         if law.name != self._law.name:
@@ -225,13 +274,28 @@ class ControllerNode(Node):
         """The active control law."""
         return self._law
 
+    @property
+    def rejected_states(self) -> int:
+        """Joint states (and wrist wrenches) refused, never answered."""
+        return self._rejected_states.count
+
+    @property
+    def rejected_references(self) -> int:
+        """``joint_reference`` messages refused (the previous reference stayed)."""
+        return self._rejected_references.count
+
     # ------------------------------------------------------------------- callbacks
     def _on_reference(self, msg: JointTrajectoryMsg) -> None:
         try:
-            self._plan = _Plan(msg)
+            plan = _Plan(msg)
         except ValueError as exc:
-            self.get_logger().error(f"joint_reference rejected: {exc}")
+            self._rejected_references.add(str(exc))
+            self._last_rejection = f"joint_reference: {exc}"
+            kept = "the previous reference stays" if self._plan is not None else "no reference yet"
+            self.get_logger().error(f"joint_reference rejected ({kept}): {exc}")
+            self._publish_diagnostics(self._stamp())
             return
+        self._plan = plan
         self._answer()
 
     def _on_state(self, data: bytes) -> None:
@@ -239,13 +303,16 @@ class ControllerNode(Node):
         try:
             stamp_ns, names, q, qd, effort = self._codec.decode(data)
         except (ValueError, IndexError, UnicodeDecodeError, struct.error):
-            names, q, qd = [], (), ()
-        if (tuple(names) != JOINT_NAMES or len(q) != n or len(qd) != n
-                or not (np.isfinite(q).all() and np.isfinite(qd).all())):
-            self.rejected_states += 1
-            if self._warn.ready():
-                self.get_logger().warning("joint_states with unexpected names, sizes or non-finite "
-                                          "values ignored")
+            self._refuse_state("joint_states is not a decodable sensor_msgs/JointState")
+            return
+        if tuple(names) != JOINT_NAMES:
+            self._refuse_state(_NAMES_REASON)
+            return
+        if len(q) != n or len(qd) != n:
+            self._refuse_state(f"joint_states must carry {n} positions and {n} velocities")
+            return
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            self._refuse_state("joint_states holds non-finite positions or velocities")
             return
         # native, writable copies: the law's kernels are compiled for those
         self._state = _State(stamp_ns, np.array(q, dtype=float), np.array(qd, dtype=float),
@@ -256,8 +323,10 @@ class ControllerNode(Node):
         try:
             stamp_ns, (fx, fy, _, _, _, tz) = cdr.wrench_stamped(data)
         except (ValueError, IndexError, UnicodeDecodeError, struct.error):
-            if self._warn.ready():
-                self.get_logger().warning(f"malformed arm{index + 1}/tip_wrench ignored")
+            self._refuse_state(f"arm{index + 1}/tip_wrench is not a decodable geometry_msgs/WrenchStamped")
+            return
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(tz)):
+            self._refuse_state(f"arm{index + 1}/tip_wrench holds non-finite values")
             return
         self._wrenches[index] = (stamp_ns, (fx, fy, tz))
         if self._mode == "lock_step" and self._law.uses_tip_wrenches:
@@ -289,10 +358,21 @@ class ControllerNode(Node):
             self.get_logger().warning(
                 f"taking control {np.max(np.abs(q - reference.q)):.3f} rad off the reference: "
                 f"soft start over {self._soft.duration} s")
-        result = law.compute(Measurement(q, qd, wrenches), self._soft.apply(t, reference))
+        self._answered_ns = stamp_ns      # answered or refused, once
+        try:
+            with np.errstate(all="ignore"):     # an overflow is judged below, not warned about
+                result = law.compute(Measurement(q, qd, wrenches), self._soft.apply(t, reference))
+            torque_ok = np.shape(result.torque) == q.shape and np.isfinite(result.torque).all()
+        except Exception as exc:  # a plug-in law may fail in any way: refuse the state, keep running
+            self._refuse_state(f"law {law.name} fails at the state stamped {t:.6f} s: "
+                               f"{type(exc).__name__}: {exc}")
+            return
+        if not torque_ok:
+            self._refuse_state(f"law {law.name} returns a torque that is not {q.size} finite values "
+                               f"at the state stamped {t:.6f} s")
+            return
         self._pub_effort.publish(self._codec.encode(stamp_ns, effort=result.torque))
         self._recent_commands[self.commands % len(self._recent_commands)] = result.torque
-        self._answered_ns = stamp_ns
         self.commands += 1
         if result.object_space_error is not None and self._pub_error.get_subscription_count():
             error = self._error
@@ -303,6 +383,24 @@ class ControllerNode(Node):
         if self.commands % 100 == 0:
             self._publish_diagnostics(_time(stamp_ns))
 
+    def _refuse_state(self, reason: str) -> None:
+        """Count a refused state (or wrist wrench); log and report at most once a second
+        (a storm of bad states must not become a storm of log lines and diagnostics)."""
+        self._rejected_states.add(reason)
+        self._last_rejection = f"state: {reason}"
+        if self._warn.ready():
+            self.get_logger().warning(f"state ignored: {reason}")
+            self._publish_diagnostics(self._stamp())
+
+    def _report_refusal(self) -> None:
+        self._refusal_report.cancel()
+        self._publish_diagnostics(self._stamp())
+
+    def _stamp(self) -> Time:
+        """The newest state's stamp (the graph's time), else the node's clock."""
+        return (_time(self._state.stamp_ns) if self._state is not None
+                else self.get_clock().now().to_msg())
+
     def _in_control(self, state: _State) -> bool:
         """Whether the torque the simulator applied before this state (its effort) is
         one of our recent commands: false at start and after the simulator held an old
@@ -311,21 +409,30 @@ class ControllerNode(Node):
             return False
         return bool((np.abs(self._recent_commands - state.effort).max(axis=1) <= 1e-9).any())
 
-    def _publish_diagnostics(self, stamp) -> None:
-        (p50,) = self._compute_us.percentiles(50)
+    def _publish_diagnostics(self, stamp: Time) -> None:
+        refused = (self._rejected_states.count + self._rejected_references.count
+                   + self._rejected_parameters.count)
         values = {
             "control_law": self._law.name,
             "mode": self._mode,
             "commands": str(self.commands),
             "law_switches": str(self.law_switches),
-            "rejected_states": str(self.rejected_states),
+            "rejected_states": str(self._rejected_states.count),
+            "rejected_references": str(self._rejected_references.count),
+            "rejected_parameters": str(self._rejected_parameters.count),
+            "last_rejection": self._last_rejection or "none",
             "reference": "received" if self._plan is not None else "waiting",
             "soft_start": "active" if self._soft.active else "none",
             "soft_starts": str(self._soft.engagements),
-            "compute_us_p50": f"{p50:.1f}",
-            "compute_us_max": f"{self._compute_us.max():.1f}",
         }
-        self._pub_diag.publish(self._diagnostics.fill(stamp, DiagnosticStatus.OK, f"law {self._law.name}", values))
+        if len(self._compute_us):
+            (p50,) = self._compute_us.percentiles(50)
+            values["compute_us_p50"] = f"{p50:.1f}"
+            values["compute_us_max"] = f"{self._compute_us.max():.1f}"
+        level, message = DiagnosticStatus.OK, f"law {self._law.name}"
+        if refused:
+            level, message = DiagnosticStatus.WARN, f"law {self._law.name}; {refused} inputs refused"
+        self._pub_diag.publish(self._diagnostics.fill(stamp, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:

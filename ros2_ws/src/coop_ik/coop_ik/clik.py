@@ -13,9 +13,12 @@ and W^+, V of (3)-(4), so with A(q) = [J_a; J_r] the CLIK law is
 
 integrated with the classical fourth-order Runge-Kutta method at the control
 period (explicit Euler at 1 ms and K_clik = 500 leaves task errors near 2e-5;
-RK4 keeps them below 1e-7).  The reference velocity at sample k is the CLIK law
-evaluated at (t_k, q_k).  The reference acceleration is its exact time derivative
-along the solution: differentiating A qd = b gives
+RK4 keeps them below 1e-7).  The task errors then obey e' = -K_clik e, which RK4
+integrates stably only while K_clik dt < :data:`RK4_STABILITY_LIMIT`: beyond it
+the errors grow every step, so the planner refuses such a gain and period.  The
+reference velocity at sample k is the CLIK law evaluated at (t_k, q_k).  The
+reference acceleration is its exact time derivative along the solution:
+differentiating A qd = b gives
 
     A qdd = [xdd_a,d; 0] + K_clik ([xd_a,d; 0] - A qd) - [W^+T; V^T] Jdot qd
 
@@ -45,11 +48,15 @@ __all__ = [
     "JointTrajectory",
     "ClikPlanner",
     "SINGULARITY_THRESHOLD",
+    "RK4_STABILITY_LIMIT",
     "absolute_relative",
 ]
 
 #: |sin q_2| below which an arm counts as singular (see the module docstring).
 SINGULARITY_THRESHOLD = 0.05
+#: Largest K_clik dt: RK4 is stable on e' = -K e for K dt in (0, 2.785) (the real
+#: stability interval of the classical Runge-Kutta method).
+RK4_STABILITY_LIMIT = 2.785
 
 
 class IkError(ValueError):
@@ -181,6 +188,9 @@ class ClikPlanner:
                              ("singularity_threshold", singularity_threshold)):
             if not (np.isfinite(value) and value > 0.0):
                 raise ValueError(f"{label} must be positive and finite, got {value!r}")
+        if k_clik * dt >= RK4_STABILITY_LIMIT:
+            raise ValueError(f"k_clik * dt must be below {RK4_STABILITY_LIMIT} (beyond it RK4 makes "
+                             f"the CLIK errors grow every step), got {k_clik:g} * {dt:g} = {k_clik * dt:g}")
         if model.arm_dof != 3 or len(model.arms) != 2:
             raise ValueError("the CLIK planner needs two 3-link arms")
         self.model = model
@@ -198,12 +208,15 @@ class ClikPlanner:
     def _elbow_sin(self, q: np.ndarray) -> tuple[float, float]:
         return float(np.sin(q[1])), float(np.sin(q[4]))
 
+    @np.errstate(over="ignore", invalid="ignore")
     def check_path(self, segment: QuinticSegment, samples: int = 2001) -> None:
         """Reject a straight object path that leaves an arm's workspace or passes
         near a singular configuration, analytically: for each arm and each point of
         the path (``samples`` points of the path parameter s in [0, 1]), the wrist
         (tip minus the last link) must satisfy |cos q_2| <= 1 with
-        |sin q_2| >= the threshold (so the elbow branch cannot change on the way)."""
+        |sin q_2| >= the threshold (so the elbow branch cannot change on the way).
+        A goal so far out that the arithmetic overflows is out of reach like any
+        other (no numpy warning)."""
         model = self.model
         s = np.linspace(0.0, 1.0, samples)[:, None]
         poses = segment.start[None, :] + s * (segment.goal - segment.start)[None, :]
@@ -217,7 +230,7 @@ class ClikPlanner:
             wx = tip_x - l3 * np.cos(theta) - arm.base[0]
             wy = tip_y - l3 * np.sin(theta) - arm.base[1]
             cos_q2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-            bad = np.flatnonzero(np.abs(cos_q2) > 1.0)
+            bad = np.flatnonzero(~(np.abs(cos_q2) <= 1.0))      # NaN included
             if bad.size:
                 k = bad[0]
                 dist = float(np.hypot(wx[k], wy[k]))

@@ -10,6 +10,12 @@ goal held until the new motion starts, and the new motion: no jump for a control
 in the middle of a motion.  An unreachable or singular goal is rejected with the
 reason (naming the arm) and the previous reference stays.
 
+``diagnostics`` (status ``coop_ik``) goes out whenever that changes: a reference
+published, a goal refused, a parameter change refused.  It carries the reference in
+force (samples, start and end time, goal pose), ``references_published``,
+``rejected_goals``, ``rejected_parameters`` and ``last_rejection`` (the newest
+reason); its level is WARN from the first refusal on.
+
 ``joint_reference`` is one trajectory_msgs/JointTrajectory holding the whole plan,
 a point per control period (positions, velocities, accelerations), header stamp =
 the plan's start time, ``time_from_start`` relative to it; QoS reliable + transient
@@ -22,24 +28,28 @@ from typing import Any, Mapping
 
 import numpy as np
 from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
-from coop_model.parameters import CaseStudyParameters, require_scalar, require_vector
-from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, declare_parameters,
-                                    guard_parameter_updates, run_node)
+from coop_model.parameters import CaseStudyParameters, ParameterError, require_scalar, require_vector
+from coop_model.ros_support import (SHARED_PARAMETERS, DiagnosticsMessage, ParameterSpec, Rejections,
+                                    declare_parameters, guard_parameter_updates, run_node)
 
 from .clik import ClikPlanner, IkError, JointTrajectory
 
 __all__ = ["IkNode", "REFERENCE_QOS", "trajectory_to_msg", "splice", "main"]
 
-#: QoS of ``joint_reference`` (architecture.md): a late subscriber gets the plan.
 #: a goal may start at most this long [s] after the current reference ends (or now)
 MAX_GOAL_LEAD = 60.0
+#: joints per arm on the graph's topics (JOINT_NAMES)
+ARM_JOINTS = len(JOINT_NAMES) // 2
+#: QoS of ``joint_reference`` (architecture.md): a late subscriber gets the plan.
 REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -113,12 +123,25 @@ class IkNode(Node):
         super().__init__("coop_ik", **kwargs)
         self._values = declare_parameters(self, SHARED_PARAMETERS + IK_PARAMETERS, "coop_ik")
         self._shared = CaseStudyParameters.from_parameters(self._values)
+        if self._shared.arm.link_lengths.size != ARM_JOINTS:
+            raise ParameterError(f"parameter 'arm.link_lengths' must have {ARM_JOINTS} values, one per "
+                                 f"joint of each arm on the graph's topics ({', '.join(JOINT_NAMES)}), "
+                                 f"got {self._shared.arm.link_lengths.size}")
         self._model = CooperativeModel.from_parameters(self._shared)
         self._planner = self._make_planner(self._values)
-        guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_parameters = guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_goals = Rejections()
+        self._last_rejection = ""      # the newest refusal, with its kind
+        self._published = 0
+        self._diagnostics = DiagnosticsMessage("coop_ik", "inverse kinematics")
+        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        # a refused parameter change is counted by the guard once _apply has raised:
+        # reported by this one-shot timer, just after
+        self._refusal_report = self.create_timer(1e-3, self._report_refusal, autostart=False,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publisher = self.create_publisher(JointTrajectoryMsg, "joint_reference", REFERENCE_QOS)
         self.create_subscription(PoseStamped, "object/goal", self._on_goal, 10)
-        self.rejected_goals = 0
         start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
         self.plan: JointTrajectory | None = None
         try:
@@ -132,17 +155,57 @@ class IkNode(Node):
 
     def _make_planner(self, values: Mapping[str, Any]) -> ClikPlanner:
         require_scalar(values, "duration")
-        return ClikPlanner(self._model, self._shared.control_period,
-                           require_scalar(values, "k_clik"))
+        k_clik = require_scalar(values, "k_clik")
+        try:
+            return ClikPlanner(self._model, self._shared.control_period, k_clik)
+        except ValueError as exc:
+            raise ParameterError(f"parameters 'k_clik' and 'control_period': {exc}") from None
 
     def _apply(self, candidate: Mapping[str, Any]) -> None:
-        self._planner = self._make_planner(candidate)
+        try:
+            self._planner = self._make_planner(candidate)
+        except ValueError as exc:
+            self._last_rejection = f"parameter change: {exc}"
+            self._refusal_report.reset()
+            raise
+
+    @property
+    def rejected_goals(self) -> int:
+        """Goals on ``object/goal`` refused (the previous reference stayed)."""
+        return self._rejected_goals.count
 
     def _publish(self, plan: JointTrajectory) -> None:
         self.plan = plan
         self._publisher.publish(trajectory_to_msg(plan, self._shared.control_period))
+        self._published += 1
         self.get_logger().info(f"reference published: {len(plan)} samples from t = {plan.t[0]:.3f} s "
                                f"to object pose {np.round(plan.object_pose[-1], 4).tolist()}")
+        self._publish_diagnostics()
+
+    def _report_refusal(self) -> None:
+        self._refusal_report.cancel()
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        """The node's state now (module docstring)."""
+        plan = self.plan
+        goal = " ".join(f"{v:.6f}" for v in plan.object_pose[-1])
+        values = {
+            "references_published": str(self._published),
+            "reference_samples": str(len(plan)),
+            "reference_start": f"{plan.t[0]:.6f}",
+            "reference_end": f"{plan.t[-1]:.6f}",
+            "goal_pose": goal,
+            "rejected_goals": str(self._rejected_goals.count),
+            "rejected_parameters": str(self._rejected_parameters.count),
+            "last_rejection": self._last_rejection or "none",
+        }
+        level, message = DiagnosticStatus.OK, f"reference to {goal} in force"
+        refused = self._rejected_goals.count + self._rejected_parameters.count
+        if refused:
+            level, message = DiagnosticStatus.WARN, f"{message}; {refused} inputs refused"
+        self._pub_diag.publish(self._diagnostics.fill(self.get_clock().now().to_msg(), level,
+                                                      message, values))
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
@@ -162,8 +225,10 @@ class IkNode(Node):
                                       hold=self._values["hold"], start_pose=self.plan.object_pose[-1])
             spliced = splice(self.plan, plan, self.get_clock().now().nanoseconds * 1e-9)
         except (IkError, ValueError) as exc:
-            self.rejected_goals += 1
+            self._rejected_goals.add(str(exc))
+            self._last_rejection = f"goal: {exc}"
             self.get_logger().error(f"goal rejected, previous reference kept: {exc}")
+            self._publish_diagnostics()
             return
         self._publish(spliced)
 

@@ -187,6 +187,40 @@ def project(arrays, x):
     return out
 
 
+#: what :func:`divergence` finds
+SANE, NON_FINITE, OUT_OF_REACH, TOO_FAST, OFF_GRASP = range(5)
+
+
+@njit(cache=True)
+def divergence(arrays, x, max_speed, max_violation):
+    """(code, index, value) of the first bound state x breaks, in this order: a
+    non-finite entry (its index); the object centre farther from arm j's base than
+    the arm's reach sum(L) plus the grasp radius plus ``max_violation`` (j, the
+    distance); a velocity coordinate (qd, then v_o) above ``max_speed`` (its index,
+    the speed); a grasp constraint Phi violated by more than ``max_violation``
+    (its index, the violation).  (SANE, 0, 0.0) when none."""
+    n = arrays.lengths.shape[1]
+    nq = 2 * n + 3
+    for i in range(x.size):
+        if not np.isfinite(x[i]):
+            return NON_FINITE, i, x[i]
+    for j in range(2):
+        dx = x[2 * n] - arrays.bases[j, 0]
+        dy = x[2 * n + 1] - arrays.bases[j, 1]
+        distance = np.sqrt(dx * dx + dy * dy)
+        reach = np.sum(arrays.lengths[j]) + np.sqrt(np.sum(arrays.grasp_points[j] ** 2))
+        if distance > reach + max_violation:
+            return OUT_OF_REACH, j, distance
+    for i in range(nq):
+        if abs(x[nq + i]) > max_speed:
+            return TOO_FAST, i, abs(x[nq + i])
+    residual = constraint_residual(arrays, x)
+    for i in range(6):
+        if abs(residual[i]) > max_violation:
+            return OFF_GRASP, i, abs(residual[i])
+    return SANE, 0, 0.0
+
+
 @njit(cache=True)
 def rk4_step(arrays, x, tau, dt):
     """One classical Runge-Kutta step of length dt with the torque held, then projection."""

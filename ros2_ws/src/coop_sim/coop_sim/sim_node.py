@@ -28,6 +28,14 @@ Modes (parameter ``mode``, architecture.md "Time and rate"):
 Service ``~/emergency_stop`` (std_srvs/Trigger) brakes the arms until
 ``~/release`` (std_srvs/Trigger).  ``~/start`` starts a node launched with
 ``autostart:=false`` (the case-study runner does this once the recorder is listening).
+
+A step whose result is no state of the system (non-finite, the object beyond the
+arms' reach, faster than :data:`~coop_sim.simulator.MAX_SPEED`, off the grasp: see
+:class:`~coop_sim.simulator.SimulationDiverged`) ends the run: that state is never
+published, nothing more is integrated, ``diagnostics`` goes out at level ERROR with
+``diverged: true`` and ``finished: true``, and a run with a ``duration`` ends its
+process with status 2 (``exit_code``).  Refused parameter changes and rejected
+commands are counted on ``diagnostics`` with the newest reason (``last_rejection``).
 """
 from __future__ import annotations
 
@@ -40,6 +48,9 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -58,7 +69,7 @@ from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, PolledSubs
 
 from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, Fallback
 from .scene import scene_markers
-from .simulator import ClosedChainSimulator
+from .simulator import ClosedChainSimulator, SimulationDiverged
 
 __all__ = ["SimNode", "SimConfig", "main"]
 
@@ -67,6 +78,12 @@ MODES = ("lock_step", "real_time")
 COMMAND_DEPTH = 50
 #: steps between two counts of the optional topics' subscribers
 SUBSCRIBER_REFRESH = 50
+#: joints per arm on the graph's topics (JOINT_NAMES)
+ARM_JOINTS = len(JOINT_NAMES) // 2
+#: exit status of a run with a duration that diverged
+DIVERGED_EXIT_CODE = 2
+#: wall seconds a diverged run waits for its last diagnostics to be acknowledged
+FINAL_DIAGNOSTICS_TIMEOUT = 1.0
 
 SIM_PARAMETERS = (
     ParameterSpec("true_radius", "radius of the simulated (true) object [m]", minimum=0.0),
@@ -109,7 +126,11 @@ class SimConfig:
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> "SimConfig":
         shared = CaseStudyParameters.from_parameters(values)
-        n = 2 * shared.arm.link_lengths.size
+        if shared.arm.link_lengths.size != ARM_JOINTS:
+            raise ParameterError(f"parameter 'arm.link_lengths' must have {ARM_JOINTS} values, one per "
+                                 f"joint of each arm on the graph's topics ({', '.join(JOINT_NAMES)}), "
+                                 f"got {shared.arm.link_lengths.size}")
+        n = len(JOINT_NAMES)
         return cls(shared=shared,
                    true_radius=require_scalar(values, "true_radius"),
                    mode=require_choice(values, "mode", MODES),
@@ -130,7 +151,12 @@ class SimNode(Node):
         super().__init__("coop_sim", **kwargs)
         self._values = declare_parameters(self, SHARED_PARAMETERS + SIM_PARAMETERS, "coop_sim")
         self._config = SimConfig.from_parameters(self._values)
-        guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_parameters = guard_parameter_updates(self, self._values, self._apply)
+        #: the newest rejection (a parameter change's reason, or the CommandRejected,
+        #: formatted only when reported)
+        self._last_rejection: object = ""
+        #: set to end the process (coop_model.ros_support.run_node): a diverged run
+        self.exit_code: int | None = None
         config = self._config
         model = CooperativeModel.from_parameters(config.shared, radius=config.true_radius)
         try:
@@ -149,7 +175,6 @@ class SimNode(Node):
         self._step = 0
         self._gate = CommandGate(JOINT_NAMES)
         self._warn = Throttle(1.0)
-        self._refused = Throttle(1.0)
         self._fallback = Fallback(config.hold_timeout, config.brake_damping)
         self._estop = False
         self._saturated = np.zeros(model.n_joints, dtype=bool)
@@ -163,6 +188,7 @@ class SimNode(Node):
         self._diagnostics = DiagnosticsMessage("coop_sim", "simulation")
         self._running = False
         self._finished = False
+        self._divergence = ""       # why the run diverged, once it has
         self._waiting_since = 0.0
         self._wall_start = 0.0
 
@@ -199,6 +225,10 @@ class SimNode(Node):
         self.get_logger().info(
             f"{config.mode} simulation, true radius {config.true_radius} m, "
             f"{'running' if config.autostart else 'waiting for ~/start'}")
+        # a refused parameter change is counted by the guard once _apply has raised:
+        # reported by this one-shot timer, just after
+        self._refusal_report = self.create_timer(1e-3, self._report_refusal, autostart=False,
+                                                 clock=RosClock(clock_type=ClockType.STEADY_TIME))
         if config.autostart:
             self.start()
 
@@ -209,7 +239,12 @@ class SimNode(Node):
         return self.create_timer(min(0.05, max(1e-3, command_timeout / 4)), self._lock_step_watchdog)
 
     def _apply(self, candidate: Mapping[str, Any]) -> None:
-        config = SimConfig.from_parameters(candidate)
+        try:
+            config = SimConfig.from_parameters(candidate)
+        except ValueError as exc:
+            self._last_rejection = f"parameter change: {exc}"
+            self._refusal_report.reset()
+            raise
         if config.mode == "lock_step" and config.command_timeout != self._config.command_timeout:
             self.destroy_timer(self._timer)
             self._timer = self._make_watchdog(config.command_timeout)
@@ -225,8 +260,13 @@ class SimNode(Node):
 
     @property
     def finished(self) -> bool:
-        """True once ``duration`` of simulated time has been run."""
+        """True once ``duration`` of simulated time has been run, or the run diverged."""
         return self._finished
+
+    @property
+    def diverged(self) -> bool:
+        """True once a step diverged (the run ended there)."""
+        return bool(self._divergence)
 
     @property
     def missed_commands(self) -> int:
@@ -268,6 +308,7 @@ class SimNode(Node):
             checked = self._gate.check(data, self._published_ns, self._published_ns,
                                        repeat_ns=self._last_applied_ns)
         except CommandRejected as exc:
+            self._last_rejection = exc
             if exc.reason != "stale" and self._warn.ready():
                 self.get_logger().warning(f"rejected effort command: {exc}")
             return
@@ -284,8 +325,10 @@ class SimNode(Node):
         rejected = sum(self._gate.rejected.values())
         found = self._gate.newest_valid([data for data, _ in items], self._last_applied_ns + 1,
                                         self._published_ns, repeat_ns=self._last_applied_ns)
-        if sum(self._gate.rejected.values()) > rejected and self._warn.ready():
-            self.get_logger().warning(f"rejected effort command: {self._gate.last_rejection()}")
+        if sum(self._gate.rejected.values()) > rejected:
+            self._last_rejection = self._gate.last_rejection()
+            if self._warn.ready():
+                self.get_logger().warning(f"rejected effort command: {self._last_rejection}")
         if found is None:
             return None
         index, stamp_ns, torque = found
@@ -333,16 +376,35 @@ class SimNode(Node):
         applied = np.clip(torque, -limit, limit)
         try:
             self._sim.step(applied, self._config.shared.control_period)
-        except ValueError as exc:
-            self._estop = True
-            if self._refused.ready():
-                self.get_logger().error(f"step refused, braking: {exc}")
+        except SimulationDiverged as exc:
+            self._end_diverged(exc)
             return
         self._fresh_steps += int(fresh)
         self._step += 1
         if self._config.duration > 0.0 and self._sim.t >= self._config.duration - 1e-12:
             self._finished = True
         self._publish_state()
+
+    def _end_diverged(self, exc: SimulationDiverged) -> None:
+        """End the run at the last good state (module docstring): one error line, the
+        final diagnostics, and with a ``duration`` the exit status once they are out."""
+        self._divergence, self._finished = str(exc), True
+        ending = self._config.duration > 0.0
+        self.get_logger().error(f"{exc}; simulation stopped"
+                                + (f", exiting with status {DIVERGED_EXIT_CODE}" if ending else ""))
+        self._publish_diagnostics(self._stamp())
+        if ending:
+            self._pub_diag.wait_for_all_acked(Duration(seconds=FINAL_DIAGNOSTICS_TIMEOUT))
+            self.exit_code = DIVERGED_EXIT_CODE
+
+    def _report_refusal(self) -> None:
+        self._refusal_report.cancel()
+        self._publish_diagnostics(self._stamp())
+
+    def _stamp(self) -> Time:
+        """Stamp of the current state, for diagnostics outside a step."""
+        sec, nanosec = divmod(self._state_stamp_ns(), 1_000_000_000)
+        return Time(sec=sec, nanosec=nanosec)
 
     def _on_emergency_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._estop = True
@@ -446,6 +508,9 @@ class SimNode(Node):
             "saturation_steps": str(self._saturation_steps),
             "realtime_factor": f"{self._sim.t / wall:.3f}",
             "finished": str(self._finished).lower(),
+            "diverged": str(self.diverged).lower(),
+            "rejected_parameters": str(self._rejected_parameters.count),
+            "last_rejection": str(self._last_rejection) or "none",
         }
         values.update({f"rejected_{reason}": str(count) for reason, count in self.rejected_commands.items()})
         for key, samples in (("command_round_trip_us", self._round_trip_us), ("tick_us", self._tick_us)):
@@ -456,12 +521,16 @@ class SimNode(Node):
         values["constraint_violation_m"] = f"{violation[0]:.3e}"
         level = DiagnosticStatus.OK
         message = "running"
-        if self._estop:
+        if self._divergence:
+            level, message = DiagnosticStatus.ERROR, self._divergence
+        elif self._estop:
             level, message = DiagnosticStatus.ERROR, "emergency stop: braking"
         elif self._fallback.braking:
             level, message = DiagnosticStatus.ERROR, "no commands: braking fallback"
         elif self._fallback.missed or any(self._gate.rejected.values()) or self._saturated.any():
             level, message = DiagnosticStatus.WARN, "missed, rejected or saturated commands"
+        elif self._rejected_parameters.count:
+            level, message = DiagnosticStatus.WARN, "refused parameter changes"
         if self._finished:
             message = "finished; " + message
         self._pub_diag.publish(self._diagnostics.fill(stamp, level, message, values))

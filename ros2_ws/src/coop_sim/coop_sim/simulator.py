@@ -2,7 +2,8 @@
 
 Mirrors MuJoCo's model/data split: :class:`ClosedChainSimulator` holds an immutable
 :class:`~coop_model.CooperativeModel` (with the *true* object radius) and a state it
-advances.  Invalid input raises and leaves the state as it was.
+advances.  Invalid input raises and leaves the state as it was; so does a step
+whose result is no state of the system (:class:`SimulationDiverged`).
 """
 from __future__ import annotations
 
@@ -17,7 +18,17 @@ from coop_model.kinetostatics import internal_wrench, reported_wrench, rotation
 from . import closed_chain
 from .closed_chain import ChainArrays
 
-__all__ = ["SimState", "SimOutputs", "ClosedChainSimulator", "chain_arrays"]
+__all__ = ["SimState", "SimOutputs", "ClosedChainSimulator", "SimulationDiverged", "chain_arrays",
+           "MAX_SPEED", "MAX_CONSTRAINT_VIOLATION"]
+
+#: Largest speed of a state [rad/s for the joints and the object's rotation, m/s for
+#: the object's centre].  The case study peaks at 9 rad/s and 3 m/s; at 1e3 rad/s a
+#: joint turns a radian per 1 ms step, which no RK4 step of the trigonometric
+#: dynamics resolves: past it the state is numerical, not physical.
+MAX_SPEED = 1e3
+#: Largest grasp-constraint violation |Phi| of a state [m, rad]: the tolerance an
+#: initial state is admitted with; a step's projection leaves ~1e-13 (§6 asks < 1e-8).
+MAX_CONSTRAINT_VIOLATION = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,6 +55,17 @@ class SimOutputs:
     reported_wrenches: np.ndarray
     internal_wrench: np.ndarray
     torque: np.ndarray
+
+
+class SimulationDiverged(ValueError):
+    """A step whose result is no state of the system: non-finite, the object beyond
+    the arms' reach, faster than :data:`MAX_SPEED`, off the grasp by more than
+    :data:`MAX_CONSTRAINT_VIOLATION`, or a singular constraint system.  The state is
+    left as it was, at time ``t``; ``reason`` names the bound and the value."""
+
+    def __init__(self, t: float, dt: float, reason: str) -> None:
+        super().__init__(f"integration diverged at t = {t:.6g} s (the step to {t + dt:.6g} s): "
+                         f"{reason}; state left unchanged")
 
 
 def chain_arrays(model: CooperativeModel) -> ChainArrays:
@@ -124,22 +146,44 @@ class ClosedChainSimulator:
         """Advance by dt with ``tau`` held constant (zero-order hold).
 
         A torque of the wrong size or with a non-finite entry, or a non-positive dt,
-        raises ValueError and changes nothing.
+        raises ValueError and changes nothing; a result that is no state of the
+        system raises :class:`SimulationDiverged` and changes nothing.
         """
         tau = _vector("torque", tau, self.model.n_joints)
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"time step must be positive and finite, got {dt!r}")
         try:
             x = closed_chain.rk4_step(self._arrays, self._x, tau, float(dt))
-        except ZeroDivisionError as exc:
-            raise ValueError(f"the constraint system became singular at t = {self._t:.6g} s "
-                             f"({exc}); state left unchanged") from None
-        if not np.all(np.isfinite(x)):
-            raise ValueError(f"integration diverged at t = {self._t:.6g} s; state left unchanged")
+        except ZeroDivisionError:
+            raise SimulationDiverged(self._t, float(dt), "the constraint system became singular") from None
+        code, index, value = closed_chain.divergence(self._arrays, x, MAX_SPEED, MAX_CONSTRAINT_VIOLATION)
+        if code != closed_chain.SANE:
+            raise SimulationDiverged(self._t, float(dt), self._divergence_reason(code, index, value))
         self._x = x
         self._t += float(dt)
         self._tau = tau
         self.__dict__.pop("outputs", None)
+
+    def _divergence_reason(self, code: int, index: int, value: float) -> str:
+        """The bound :func:`closed_chain.divergence` found broken, in words."""
+        n, dof = self.model.n_joints, self.model.arm_dof
+        if code == closed_chain.NON_FINITE:
+            return f"entry {index} of the state (q, p_o, phi_o, qd, v_o) is {value}"
+        if code == closed_chain.OUT_OF_REACH:
+            reach = float(np.sum(self.model.arms[index].lengths)) + self.model.radius
+            return (f"the object centre is {value:.6g} m from arm {index + 1}'s base, beyond the "
+                    f"arm's reach of {reach:.6g} m (links plus the object radius)")
+        if code == closed_chain.TOO_FAST:
+            if index < n:
+                what = f"arm {index // dof + 1} joint {index % dof + 1} speed {value:.6g} rad/s"
+            elif index < n + 2:
+                what = f"object {'xy'[index - n]} speed {value:.6g} m/s"
+            else:
+                what = f"object angular speed {value:.6g} rad/s"
+            return f"{what} beyond the bound {MAX_SPEED:g}"
+        part = ("x", "y", "angle")[index % 3]
+        return (f"arm {index // 3 + 1}'s grasp constraint ({part}) violated by {value:.6g} "
+                f"(bound {MAX_CONSTRAINT_VIOLATION:g} m, rad)")
 
     @cached_property
     def outputs(self) -> SimOutputs:
