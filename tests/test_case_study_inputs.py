@@ -151,3 +151,24 @@ def test_a_switch_run_is_recorded_as_such_and_analysed_beside_a_run_of_its_first
     assert abs(switched["steady_state"]["internal_wrench"][0]) < 5.0
     first_line = (tmp_path / "out" / "report.md").read_text().splitlines()[0]
     assert "switch" in first_line.lower()
+
+
+def test_a_run_whose_commands_exceed_the_effort_limit_fails_as_saturated(tmp_path, capfd):
+    document = yaml.safe_load(default_parameter_file().read_text())
+    document["coop_sim"]["ros__parameters"]["effort_limit"] = [50.0] * 6
+    path = tmp_path / "limited.yaml"
+    path.write_text(yaml.safe_dump(document))
+    assert main(["run", "--law", "joint_space", "--params", str(path)]) == 2
+    assert "steps asked for more than the effort limit" in capfd.readouterr().out
+
+
+def test_a_diverging_run_ends_and_fails_with_exit_2(tmp_path, capfd):
+    """``control_period: 0.1`` used to make the simulator refuse every step forever."""
+    document = yaml.safe_load(default_parameter_file().read_text())
+    document["/**"]["ros__parameters"]["control_period"] = 0.1
+    document["coop_ik"]["ros__parameters"]["k_clik"] = 20.0
+    path = tmp_path / "coarse.yaml"
+    path.write_text(yaml.safe_dump(document))
+    assert main(["run", "--law", "joint_space", "--params", str(path)]) == 2
+    out = capfd.readouterr().out
+    assert "FAILED (" in out and "diverged" in out

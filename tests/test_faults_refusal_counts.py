@@ -11,8 +11,8 @@ node that refused it, with the newest reason, and turns its level to WARN.
 - simulator (status ``coop_sim``): ``rejected_parameters`` and ``last_rejection``
   (commands too) beside its per-reason command counts, ``diverged`` always present.
 
-Parameter refusals are those of the nodes' own validation (counted by
-``coop_model.ros_support.guard_parameter_updates``)."""
+Parameter refusals are those of the nodes' own validation and rclpy's own (read-only,
+type, range), all counted by ``coop_model.ros_support.guard_parameter_updates``."""
 from __future__ import annotations
 
 import time
@@ -121,6 +121,20 @@ def test_controller_counts_a_refused_parameter_change_and_reports_it(rig):
     assert "'gains.kd'" in values["last_rejection"]
 
 
+@pytest.mark.parametrize("name, value, reason", [
+    ("mode", "real_time", "is read-only"),
+    ("soft_start_time", "text", "must be of type DOUBLE, got STRING"),
+    ("soft_start_time", 1e6, "must lie in [0.001, 60]"),
+], ids=["read_only", "wrong_type", "out_of_range"])
+def test_controller_counts_the_refusals_rclpy_makes_from_the_descriptor(rig, name, value, reason):
+    controller = rig.add(ControllerNode)
+    result = controller.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful
+    level, _, values = rig.next_status("coop_controller", 0)
+    assert level == WARN and values["rejected_parameters"] == "1"
+    assert reason in values["last_rejection"] and f"'{name}'" in values["last_rejection"]
+
+
 def test_controller_counts_refused_states_and_reports_the_first_at_once(rig):
     controller = rig.add(ControllerNode)
     codec = cdr.JointStateCodec(tuple(reversed(JOINT_NAMES)))
@@ -143,9 +157,10 @@ def test_controller_last_rejection_is_the_newest_of_any_kind(rig):
     assert controller._last_rejection.startswith("state: joint_states is not a decodable")
     rig.spin_until(lambda: any(v["rejected_parameters"] == "1" for _, _, v in rig.statuses("coop_controller")),
                    "the parameter refusal's report")
-    _, _, values = rig.statuses("coop_controller")[-1]
+    _, _, values = rig.statuses("coop_controller")[-1]   # published with the refusal, before the last state
     assert (values["rejected_references"], values["rejected_states"], values["rejected_parameters"]) == \
-        ("1", "2", "1")
+        ("1", "1", "1")
+    assert (controller.rejected_references, controller.rejected_states) == (1, 2)
 
 
 # -- IK --------------------------------------------------------------------------------

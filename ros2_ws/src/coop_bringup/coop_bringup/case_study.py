@@ -192,8 +192,8 @@ def _sim_summary(sim_node: Any, wall: float) -> dict[str, Any]:
     """The in-process simulator's final report, as its diagnostics carry it."""
     return {"missed_commands": sim_node.missed_commands,
             "rejected_commands": sum(sim_node.rejected_commands.values()),
-            "saturation_steps": int(getattr(sim_node, "saturation_steps", 0)),
-            "diverged": bool(getattr(sim_node, "diverged", False)),
+            "saturation_steps": sim_node.saturation_steps,
+            "diverged": sim_node.diverged,
             "object_pose": sim_node.simulator.state.object_pose.tolist(),
             "simulated_s": sim_node.simulator.t, "wall_s": wall}
 

@@ -42,7 +42,6 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -171,7 +170,8 @@ class ControllerNode(Node):
         self._warn = Throttle(1.0)
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)
-        self._rejected_parameters = guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_parameters = guard_parameter_updates(
+            self, self._values, self._apply, on_refusal=self._on_parameter_refusal)
         self._rejected_references = Rejections()
         self._rejected_states = Rejections()
         self._last_rejection = ""      # the newest refusal of any kind, with its kind
@@ -198,10 +198,6 @@ class ControllerNode(Node):
         self._subscribe_wrenches(self._law)
         self._error = Vector3Stamped()
         self._error.header.frame_id = "world"
-        # a refused parameter change is counted by the guard once _apply has raised:
-        # reported by this one-shot timer, just after
-        self._refusal_report = self.create_timer(1e-3, self._report_refusal, autostart=False,
-                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"{self._mode} controller, law {self._law.name}")
 
     # ----------------------------------------------------------------- parameters
@@ -248,15 +244,14 @@ class ControllerNode(Node):
                 self.destroy_subscription(subscription)
             self._wrench_subscriptions, self._wrenches = [], [None, None]
 
+    def _on_parameter_refusal(self) -> None:
+        self._last_rejection = f"parameter change: {self._rejected_parameters.last}"
+        self._publish_diagnostics(self._stamp())
+
     def _apply(self, candidate: Mapping[str, Any]) -> None:
-        try:
-            duration = require_scalar(candidate, "soft_start_time")
-            threshold = require_scalar(candidate, "soft_start_threshold", nonnegative=True)
-            law = self._build_law(candidate)
-        except ValueError as exc:
-            self._last_rejection = f"parameter change: {exc}"
-            self._refusal_report.reset()
-            raise
+        duration = require_scalar(candidate, "soft_start_time")
+        threshold = require_scalar(candidate, "soft_start_threshold", nonnegative=True)
+        law = self._build_law(candidate)
         self._soft.duration, self._soft.threshold = duration, threshold
         self._subscribe_wrenches(law)
         if law.name != self._law.name:
@@ -391,10 +386,6 @@ class ControllerNode(Node):
         if self._warn.ready():
             self.get_logger().warning(f"state ignored: {reason}")
             self._publish_diagnostics(self._stamp())
-
-    def _report_refusal(self) -> None:
-        self._refusal_report.cancel()
-        self._publish_diagnostics(self._stamp())
 
     def _stamp(self) -> Time:
         """The newest state's stamp (the graph's time), else the node's clock."""

@@ -30,7 +30,6 @@ import numpy as np
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
@@ -129,17 +128,14 @@ class IkNode(Node):
                                  f"got {self._shared.arm.link_lengths.size}")
         self._model = CooperativeModel.from_parameters(self._shared)
         self._planner = self._make_planner(self._values)
-        self._rejected_parameters = guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_parameters = guard_parameter_updates(
+            self, self._values, self._apply, on_refusal=self._on_parameter_refusal)
         self._rejected_goals = Rejections()
         self._last_rejection = ""      # the newest refusal, with its kind
         self._published = 0
         self._diagnostics = DiagnosticsMessage("coop_ik", "inverse kinematics")
         self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", QoSProfile(
             depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        # a refused parameter change is counted by the guard once _apply has raised:
-        # reported by this one-shot timer, just after
-        self._refusal_report = self.create_timer(1e-3, self._report_refusal, autostart=False,
-                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publisher = self.create_publisher(JointTrajectoryMsg, "joint_reference", REFERENCE_QOS)
         self.create_subscription(PoseStamped, "object/goal", self._on_goal, 10)
         start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
@@ -161,13 +157,12 @@ class IkNode(Node):
         except ValueError as exc:
             raise ParameterError(f"parameters 'k_clik' and 'control_period': {exc}") from None
 
+    def _on_parameter_refusal(self) -> None:
+        self._last_rejection = f"parameter change: {self._rejected_parameters.last}"
+        self._publish_diagnostics()
+
     def _apply(self, candidate: Mapping[str, Any]) -> None:
-        try:
-            self._planner = self._make_planner(candidate)
-        except ValueError as exc:
-            self._last_rejection = f"parameter change: {exc}"
-            self._refusal_report.reset()
-            raise
+        self._planner = self._make_planner(candidate)
 
     @property
     def rejected_goals(self) -> int:
@@ -180,10 +175,6 @@ class IkNode(Node):
         self._published += 1
         self.get_logger().info(f"reference published: {len(plan)} samples from t = {plan.t[0]:.3f} s "
                                f"to object pose {np.round(plan.object_pose[-1], 4).tolist()}")
-        self._publish_diagnostics()
-
-    def _report_refusal(self) -> None:
-        self._refusal_report.cancel()
         self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:

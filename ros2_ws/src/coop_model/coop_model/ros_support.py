@@ -194,17 +194,52 @@ class Rejections:
         self.last = reason
 
 
+def _descriptor_refusal(node: Node, parameter: rclpy.parameter.Parameter) -> str | None:
+    """Why rclpy will refuse ``parameter`` from its descriptor (read-only, type,
+    range) before any callback of ours runs, or None."""
+    if not node.has_parameter(parameter.name):
+        return None
+    descriptor = node.describe_parameter(parameter.name)
+    if descriptor.read_only:
+        return f"parameter '{parameter.name}' is read-only"
+    if parameter.type_.value != descriptor.type:
+        return (f"parameter '{parameter.name}' must be of type "
+                f"{rclpy.parameter.Parameter.Type(descriptor.type).name}, got {parameter.type_.name}")
+    for bounds in descriptor.floating_point_range:
+        value = parameter.value
+        if isinstance(value, float) and not bounds.from_value <= value <= bounds.to_value:
+            return (f"parameter '{parameter.name}' must lie in [{bounds.from_value:g}, "
+                    f"{bounds.to_value:g}], got {value!r}")
+    return None
+
+
 def guard_parameter_updates(node: Node, values: dict[str, Any],
-                            apply: Callable[[Mapping[str, Any]], None]) -> Rejections:
+                            apply: Callable[[Mapping[str, Any]], None],
+                            on_refusal: Callable[[], None] | None = None) -> Rejections:
     """Validate run-time parameter changes before they take effect.
 
     ``apply(candidate)`` gets every current value with the requested changes on top;
     it must raise ParameterError/ValueError without side effects when the candidate is
     bad, else adopt it.  A rejected change is logged and reported back to the caller
-    (``ros2 param set`` prints the reason); nothing changes.  Returns the count of
-    rejected changes (for the node's diagnostics).
+    (``ros2 param set`` prints the reason); nothing changes.  Every refusal, rclpy's
+    own (read-only, type, range) included, is counted in the returned
+    :class:`Rejections`, and ``on_refusal()`` runs right after it so the node can
+    report it.
     """
     rejections = Rejections()
+
+    def refuse(reason: str) -> None:
+        node.get_logger().warning(f"rejected parameter change: {reason}")
+        rejections.add(reason)
+        if on_refusal is not None:
+            on_refusal()
+
+    def pre_set(parameters: list) -> list:
+        for parameter in parameters:
+            reason = _descriptor_refusal(node, parameter)
+            if reason is not None:
+                refuse(reason)
+        return parameters
 
     def on_set(parameters: Sequence[rclpy.parameter.Parameter]) -> SetParametersResult:
         known = [p for p in parameters if p.name in values]
@@ -218,14 +253,14 @@ def guard_parameter_updates(node: Node, values: dict[str, Any],
         try:
             apply(candidate)
         except (ParameterError, ValueError) as exc:
-            node.get_logger().warning(f"rejected parameter change: {exc}")
-            rejections.add(str(exc))
+            refuse(str(exc))
             return SetParametersResult(successful=False, reason=str(exc))
         values.update(candidate)
         for parameter in known:
             node.get_logger().info(f"parameter '{parameter.name}' set to {candidate[parameter.name]!r}")
         return SetParametersResult(successful=True)
 
+    node.add_pre_set_parameters_callback(pre_set)
     node.add_on_set_parameters_callback(on_set)
     return rejections
 

@@ -48,8 +48,6 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
-from rclpy.clock import Clock as RosClock
-from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -151,7 +149,8 @@ class SimNode(Node):
         super().__init__("coop_sim", **kwargs)
         self._values = declare_parameters(self, SHARED_PARAMETERS + SIM_PARAMETERS, "coop_sim")
         self._config = SimConfig.from_parameters(self._values)
-        self._rejected_parameters = guard_parameter_updates(self, self._values, self._apply)
+        self._rejected_parameters = guard_parameter_updates(
+            self, self._values, self._apply, on_refusal=self._on_parameter_refusal)
         #: the newest rejection (a parameter change's reason, or the CommandRejected,
         #: formatted only when reported)
         self._last_rejection: object = ""
@@ -225,10 +224,6 @@ class SimNode(Node):
         self.get_logger().info(
             f"{config.mode} simulation, true radius {config.true_radius} m, "
             f"{'running' if config.autostart else 'waiting for ~/start'}")
-        # a refused parameter change is counted by the guard once _apply has raised:
-        # reported by this one-shot timer, just after
-        self._refusal_report = self.create_timer(1e-3, self._report_refusal, autostart=False,
-                                                 clock=RosClock(clock_type=ClockType.STEADY_TIME))
         if config.autostart:
             self.start()
 
@@ -238,13 +233,12 @@ class SimNode(Node):
         the timeout, between 1 and 50 ms)."""
         return self.create_timer(min(0.05, max(1e-3, command_timeout / 4)), self._lock_step_watchdog)
 
+    def _on_parameter_refusal(self) -> None:
+        self._last_rejection = f"parameter change: {self._rejected_parameters.last}"
+        self._publish_diagnostics(self._stamp())
+
     def _apply(self, candidate: Mapping[str, Any]) -> None:
-        try:
-            config = SimConfig.from_parameters(candidate)
-        except ValueError as exc:
-            self._last_rejection = f"parameter change: {exc}"
-            self._refusal_report.reset()
-            raise
+        config = SimConfig.from_parameters(candidate)
         if config.mode == "lock_step" and config.command_timeout != self._config.command_timeout:
             self.destroy_timer(self._timer)
             self._timer = self._make_watchdog(config.command_timeout)
@@ -271,6 +265,11 @@ class SimNode(Node):
     @property
     def missed_commands(self) -> int:
         return self._fallback.missed
+
+    @property
+    def saturation_steps(self) -> int:
+        """Steps whose command exceeded ``effort_limit`` on some joint (applied clipped)."""
+        return self._saturation_steps
 
     @property
     def rejected_commands(self) -> dict[str, int]:
@@ -396,10 +395,6 @@ class SimNode(Node):
         if ending:
             self._pub_diag.wait_for_all_acked(Duration(seconds=FINAL_DIAGNOSTICS_TIMEOUT))
             self.exit_code = DIVERGED_EXIT_CODE
-
-    def _report_refusal(self) -> None:
-        self._refusal_report.cancel()
-        self._publish_diagnostics(self._stamp())
 
     def _stamp(self) -> Time:
         """Stamp of the current state, for diagnostics outside a step."""
