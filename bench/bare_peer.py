@@ -22,7 +22,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from coop_model import cdr
-from coop_model.ros_support import PolledSubscription, make_executor
+from coop_ros.polled import PolledSubscription
+from coop_ros.runtime import make_executor
 
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 NAMES = [f"joint{i}" for i in range(6)]

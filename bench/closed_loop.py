@@ -18,7 +18,7 @@ import numpy as np
 from coop_bringup.closed_loop import plan_case_study, run_case_study
 from coop_control.laws import Measurement, Reference, make_law
 from coop_model import CaseStudyParameters, CooperativeModel
-from coop_model.parameters import default_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
 from coop_sim.simulator import ClosedChainSimulator
 
 DURATION = 2.0

@@ -24,7 +24,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from coop_bringup.case_study import RunOptions, run_in_process, run_in_processes
-from coop_model.ros_support import make_executor
+from coop_ros.runtime import make_executor
 
 DURATION = 2.0
 

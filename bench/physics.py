@@ -24,7 +24,8 @@ import mujoco
 import numpy as np
 
 from coop_model import CaseStudyParameters, CooperativeModel, QuinticSegment
-from coop_model.parameters import default_parameter_file, load_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
+from coop_model.parameters import load_parameter_file
 
 DT = 0.001
 DURATION = 2.0

@@ -35,7 +35,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from coop_bringup.processes import stop_processes
-from coop_model.ros_support import PolledSubscription, make_executor
+from coop_ros.polled import PolledSubscription
+from coop_ros.runtime import make_executor
 
 DURATION = 10.0
 ROUNDS = 3

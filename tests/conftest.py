@@ -14,7 +14,7 @@ import pytest  # noqa: E402  (after the environment is set)
 def params():
     """The project's shared parameters (case-study.md)."""
     from coop_model import CaseStudyParameters
-    from coop_model.parameters import default_parameter_file
+    from coop_bringup.config import parameter_file as default_parameter_file
     return CaseStudyParameters.from_file(default_parameter_file())
 
 

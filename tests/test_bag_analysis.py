@@ -66,7 +66,7 @@ def test_metrics_json_has_exactly_the_agreed_layout(analyzed):
     assert set(document["laws"]) == {"joint_space", "object_space"}
     for m in document["laws"].values():
         assert set(m) == {"steady_state", "peak", "samples", "verdict", "facts", "notes",
-                          "recovered", "switches"}
+                          "recovered", "switches", "model"}
         assert set(m["steady_state"]) == {"object_error", "internal_wrench", "arm2_tip_force"}
         assert [len(m["steady_state"][k]) for k in ("object_error", "internal_wrench",
                                                     "arm2_tip_force")] == [3, 3, 2]
@@ -75,6 +75,7 @@ def test_metrics_json_has_exactly_the_agreed_layout(analyzed):
         assert set(m["facts"]) == {"requested_duration", "simulated_s", "steady_object_error",
                                    "missed_commands", "saturation_steps", "diverged", "finite"}
         assert m["recovered"] is False and m["switches"] == []
+        assert m["model"] == "default (the bag carries no parameters)"
         assert all(isinstance(note, str) for note in m["notes"])
 
 
@@ -153,10 +154,10 @@ def test_fast_cdr_decoders_agree_with_rclpy():
     assert q.tolist() == [[1.0, 2.0, 3.0]] and np.isnan(qd).all() and qdd.tolist() == [[0.5] * 3]
 
 
-def test_analysis_python_api_writes_the_same_metrics(bags, tmp_path, analyzed, model):
+def test_analysis_python_api_writes_the_same_metrics(bags, tmp_path, analyzed):
     root, _ = bags
     document = analyze([root / "run_joint_space", root / "run_object_space"], tmp_path,
-                       model=model, figures=False)
+                       figures=False)
     assert document == json.loads((analyzed / "metrics.json").read_text())
 
 

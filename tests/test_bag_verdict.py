@@ -58,8 +58,8 @@ def bags(tmp_path_factory, model) -> dict[str, Path]:
     return {name: root / name for name in RUNS}
 
 
-def _judge(bags, tmp_path, model, *names, **thresholds):
-    document = analyze([bags[n] for n in names], tmp_path / "out", model=model, figures=False,
+def _judge(bags, tmp_path, *names, **thresholds):
+    document = analyze([bags[n] for n in names], tmp_path / "out", figures=False,
                        thresholds=VerdictThresholds(**thresholds))
     return document["laws"]
 
@@ -69,8 +69,8 @@ def _only(laws: dict) -> dict:
     return entry
 
 
-def test_a_clean_run_passes_on_the_facts_of_its_bag(bags, tmp_path, model):
-    entry = _judge(bags, tmp_path, model, "clean")["object_space"]
+def test_a_clean_run_passes_on_the_facts_of_its_bag(bags, tmp_path):
+    entry = _judge(bags, tmp_path, "clean")["object_space"]
     assert entry["verdict"] == {"passed": True, "status": "passed", "failures": [], "reasons": []}
     facts = entry["facts"]
     assert facts["requested_duration"] == 0.5 and facts["simulated_s"] == pytest.approx(0.5, abs=1e-12)
@@ -81,31 +81,31 @@ def test_a_clean_run_passes_on_the_facts_of_its_bag(bags, tmp_path, model):
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["laws"]["object_space"] == entry
 
 
-def test_the_papers_joint_space_run_passes(bags, tmp_path, model):
-    assert _judge(bags, tmp_path, model, "paper_joint")["joint_space"]["verdict"]["passed"]
+def test_the_papers_joint_space_run_passes(bags, tmp_path):
+    assert _judge(bags, tmp_path, "paper_joint")["joint_space"]["verdict"]["passed"]
 
 
-def test_a_diverged_run_fails_as_diverged_and_non_finite(bags, tmp_path, model):
-    entry = _only(_judge(bags, tmp_path, model, "diverged"))
+def test_a_diverged_run_fails_as_diverged_and_non_finite(bags, tmp_path):
+    entry = _only(_judge(bags, tmp_path, "diverged"))
     assert entry["facts"]["diverged"] is True and entry["facts"]["finite"] is False
     assert entry["verdict"]["failures"] == ["diverged", "non-finite"]
     assert "diverged at t = 0.500 s" in entry["verdict"]["reasons"][0]
 
 
-def test_a_saturated_run_fails_unless_the_threshold_allows_it(bags, tmp_path, model):
-    assert _only(_judge(bags, tmp_path, model, "saturated"))["verdict"]["failures"] == ["saturated"]
-    assert _only(_judge(bags, tmp_path, model, "saturated", max_saturation_steps=12))["verdict"]["passed"]
+def test_a_saturated_run_fails_unless_the_threshold_allows_it(bags, tmp_path):
+    assert _only(_judge(bags, tmp_path, "saturated"))["verdict"]["failures"] == ["saturated"]
+    assert _only(_judge(bags, tmp_path, "saturated", max_saturation_steps=12))["verdict"]["passed"]
 
 
-def test_missed_commands_fail_unless_the_threshold_allows_them(bags, tmp_path, model):
-    entry = _only(_judge(bags, tmp_path, model, "missed"))
+def test_missed_commands_fail_unless_the_threshold_allows_them(bags, tmp_path):
+    entry = _only(_judge(bags, tmp_path, "missed"))
     assert entry["facts"]["missed_commands"] == 3
     assert entry["verdict"]["failures"] == ["missed commands"]
-    assert _only(_judge(bags, tmp_path, model, "missed", max_missed_commands=3))["verdict"]["passed"]
+    assert _only(_judge(bags, tmp_path, "missed", max_missed_commands=3))["verdict"]["passed"]
 
 
-def test_a_run_shorter_than_asked_is_incomplete(bags, tmp_path, model):
-    entry = _only(_judge(bags, tmp_path, model, "incomplete"))
+def test_a_run_shorter_than_asked_is_incomplete(bags, tmp_path):
+    entry = _only(_judge(bags, tmp_path, "incomplete"))
     assert entry["facts"]["requested_duration"] == 1.0
     assert entry["verdict"]["failures"] == ["incomplete"]
     assert "ended at t = 0.500 s of the 1.000 s asked" in entry["verdict"]["reasons"][0]
@@ -122,8 +122,8 @@ def test_an_unsettled_run_fails_and_the_tolerance_is_an_analyze_option(bags, tmp
     assert "joint_space: passed" in loose.stdout
 
 
-def test_without_coop_duration_completeness_is_not_judged_and_the_report_says_so(bags, tmp_path, model):
-    entry = _only(_judge(bags, tmp_path, model, "unasked"))
+def test_without_coop_duration_completeness_is_not_judged_and_the_report_says_so(bags, tmp_path):
+    entry = _only(_judge(bags, tmp_path, "unasked"))
     assert entry["verdict"]["passed"]
     assert entry["facts"]["requested_duration"] == entry["facts"]["simulated_s"]
     assert entry["notes"] == ["no coop.duration in the bag: completeness could not be judged"]
@@ -179,8 +179,8 @@ def test_threshold_defaults_are_documented_in_help():
 
 
 def test_a_switched_run_is_named_by_its_laws_and_gives_the_steady_state_on_both_sides(
-        bags, tmp_path, model):
-    laws = _judge(bags, tmp_path, model, "clean", "switched")
+        bags, tmp_path):
+    laws = _judge(bags, tmp_path, "clean", "switched")
     assert list(laws) == ["object_space", SWITCHED_NAME]
     entry = laws[SWITCHED_NAME]
     assert entry["verdict"]["passed"]
@@ -208,10 +208,10 @@ def test_a_switched_run_is_analysed_beside_a_plain_run_of_its_first_law(bags, tm
         "joint_space", SWITCHED_NAME}
 
 
-def test_two_plain_runs_of_one_law_fail_clearly_naming_both_bags(bags, tmp_path, model):
+def test_two_plain_runs_of_one_law_fail_clearly_naming_both_bags(bags, tmp_path):
     out = tmp_path / "out"
     with pytest.raises(BagError, match="two runs named 'joint_space'"):
-        analyze([bags["paper_joint"], bags["missed"]], out, model=model, figures=False)
+        analyze([bags["paper_joint"], bags["missed"]], out, figures=False)
     result = run_cli("analyze", str(bags["paper_joint"]), str(bags["missed"]), "--out", str(out))
     assert_one_line_error(result, "two runs named 'joint_space'", str(bags["paper_joint"]),
                           str(bags["missed"]), "distinct --law names")

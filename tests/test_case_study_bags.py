@@ -13,7 +13,7 @@ from coop_bag.series import series_from_bag
 from coop_bringup.case_study import RunOptions, run_in_process
 from coop_bringup.closed_loop import run_case_study, run_series
 from coop_model import CaseStudyParameters
-from coop_model.parameters import default_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
 
 LAW = "object_space"
 DURATION = 1.0
@@ -94,7 +94,7 @@ def test_replay_into_a_fresh_controller_reproduces_the_recorded_commands_exactly
     from coop_bag.player import Player
     from coop_bringup.graph import parameters
     from coop_control.controller_node import ControllerNode
-    from coop_model.ros_support import make_executor
+    from coop_ros.runtime import make_executor
 
     bag, _ = recorded
     context = Context()

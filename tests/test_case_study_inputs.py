@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from coop_bringup.case_study import main
-from coop_model.parameters import default_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
 
 VENV_BIN = Path(sys.executable).parent
 

@@ -21,7 +21,8 @@ from coop_bringup.closed_loop import plan_case_study, run_case_study
 from coop_bringup.graph import InProcessGraph
 from coop_control.controller_node import (MAX_REFERENCE_ACCELERATION, MAX_REFERENCE_POSITION,
                                           MAX_REFERENCE_VELOCITY, ControllerNode)
-from coop_ik.ik_node import REFERENCE_QOS, trajectory_to_msg
+from coop_ik.ik_node import trajectory_to_msg
+from coop_ros.topics import REFERENCE_QOS
 from coop_model.cooperative import JOINT_NAMES
 from helpers.ros_probe import arrays, probe_factory
 

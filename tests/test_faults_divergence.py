@@ -32,8 +32,8 @@ from std_srvs.srv import Trigger
 from coop_bringup.graph import InProcessGraph
 from coop_bringup.processes import stop_processes
 from coop_model import CooperativeModel
-from coop_model.parameters import default_parameter_file
-from coop_model.ros_support import make_executor
+from coop_bringup.config import parameter_file as default_parameter_file
+from coop_ros.runtime import make_executor
 from coop_sim.simulator import (MAX_CONSTRAINT_VIOLATION, MAX_SPEED, ClosedChainSimulator,
                                 SimulationDiverged)
 from helpers.ros_probe import arrays, stamp_ns

@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from coop_bringup.processes import stop_processes
-from coop_model.ros_support import make_executor
+from coop_ros.runtime import make_executor
 from test_bag_helpers import ros_env
 
 VENV_BIN = Path(sys.executable).parent

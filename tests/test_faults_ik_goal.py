@@ -14,8 +14,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from trajectory_msgs.msg import JointTrajectory
 
-from coop_ik.ik_node import REFERENCE_QOS, IkNode
-from coop_model.ros_support import make_executor
+from coop_ik.ik_node import IkNode
+from coop_ros.topics import REFERENCE_QOS
+from coop_ros.runtime import make_executor
 from helpers.ros_probe import RELIABLE
 
 

@@ -12,7 +12,7 @@ node that refused it, with the newest reason, and turns its level to WARN.
   (commands too) beside its per-reason command counts, ``diverged`` always present.
 
 Parameter refusals are those of the nodes' own validation and rclpy's own (read-only,
-type, range), all counted by ``coop_model.ros_support.guard_parameter_updates``."""
+type, range), all counted by ``coop_ros.parameters.guard_parameter_updates``."""
 from __future__ import annotations
 
 import time
@@ -27,7 +27,7 @@ from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import IkNode
 from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES
-from coop_model.ros_support import make_executor
+from coop_ros.runtime import make_executor
 from coop_sim.sim_node import SimNode
 from helpers.ros_probe import RELIABLE, effort_command
 from sensor_msgs.msg import JointState

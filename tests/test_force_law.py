@@ -12,8 +12,9 @@ from coop_bringup.closed_loop import plan_case_study, run_case_study
 from coop_control.force_law import ObjectSpaceForceLaw, force_loop_poles
 from coop_control.laws import Measurement, Reference, available_laws
 from coop_model import CooperativeModel
-from coop_model.parameters import (FORCE_LOOP_DEFAULTS, Gains, ParameterError,
-                                   default_parameter_file, load_parameter_file)
+from coop_bringup.config import parameter_file as default_parameter_file
+from coop_model import schema
+from coop_model.parameters import Gains, ParameterError, load_parameter_file
 from coop_sim.simulator import ClosedChainSimulator
 
 TRUE = 0.105
@@ -168,7 +169,7 @@ def test_force_gains_come_from_the_parameter_file_and_are_optional(tmp_path):
     legacy = {k: v for k, v in flat.items()
               if k not in {"gains.kf", "gains.ki", "gains.squeeze", "gains.force_integral_limit"}}
     old = Gains.from_parameters(legacy, 6)
-    np.testing.assert_array_equal(old.ki, FORCE_LOOP_DEFAULTS["ki"])
+    np.testing.assert_array_equal(old.ki, schema.lookup("/**", "gains.ki").default)
     np.testing.assert_array_equal(old.squeeze, [0.0, 0.0, 0.0])
     vector = Gains.from_parameters({**flat, "gains.squeeze": [5.0, 1.0, 0.0]}, 6)
     np.testing.assert_array_equal(vector.squeeze, [5.0, 1.0, 0.0])

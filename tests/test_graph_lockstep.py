@@ -20,7 +20,7 @@ from coop_bringup.graph import InProcessGraph
 from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import IkNode
 from coop_model.cooperative import JOINT_NAMES
-from coop_model.ros_support import make_executor
+from coop_ros.runtime import make_executor
 from coop_sim.command_gate import REJECTION_REASONS
 from helpers.ros_probe import arrays, effort_command, probe_factory, stamp_ns
 

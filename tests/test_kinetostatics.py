@@ -6,7 +6,7 @@ import pytest
 from coop_model import CaseStudyParameters, CooperativeModel
 from coop_model.kinetostatics import (grasp_matrix, grasp_matrix_pinv, internal_basis,
                                       reported_wrench)
-from coop_model.parameters import default_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
 
 
 @pytest.fixture(scope="module")

@@ -141,7 +141,7 @@ def test_running_controller_selects_the_plugin_law_live(installed, params):
     from helpers.ros_probe import probe_factory
 
     probes = []
-    with InProcessGraph(law="joint_space", duration=0.2, ik={"hold": 0.0},
+    with InProcessGraph(law="joint_space", duration=0.2, ik={"motion_hold": 0.0},
                         extra_nodes=[probe_factory(probes)]) as graph:
         graph.run(switches=[(0.1, "scaled_joint_space")])
         assert graph.controller_node.law.name == "scaled_joint_space"

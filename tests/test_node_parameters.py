@@ -3,7 +3,7 @@ start (a bad override is a ParameterError naming it; the executables exit non-ze
 naming it) and at run time (a bad ``set_parameters`` is refused with a reason and
 changes nothing; read-only parameters cannot change; good changes take effect).
 
-The cases are generated from the nodes' own ParameterSpec tuples, so a parameter
+The cases are generated from the schema (coop_model.schema), so a parameter
 added to a node is covered (or fails here until its bad values are understood)."""
 from __future__ import annotations
 
@@ -20,22 +20,24 @@ import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
-from coop_control.controller_node import CONTROLLER_PARAMETERS, ControllerNode
-from coop_ik.ik_node import IK_PARAMETERS, IkNode
-from coop_model.parameters import ParameterError, default_parameter_file, load_parameter_file
-from coop_model.ros_support import SHARED_PARAMETERS, make_executor
-from coop_sim.sim_node import SIM_PARAMETERS, SimNode
+from coop_bringup.config import parameter_file as default_parameter_file
+from coop_control.controller_node import ControllerNode
+from coop_ik.ik_node import IkNode
+from coop_model import schema
+from coop_model.parameters import ParameterError, load_parameter_file
+from coop_ros.runtime import make_executor
+from coop_sim.sim_node import SimNode
 
 VENV_BIN = Path(sys.executable).parent
 
 #: Per node: class, its name (parameter file section), its specs, start overrides that
 #: keep a test node passive, and the parameters it may change at run time.
 NODES = {
-    "sim": (SimNode, "coop_sim", SHARED_PARAMETERS + SIM_PARAMETERS, {"autostart": False},
+    "sim": (SimNode, "coop_sim", schema.parameters_of("coop_sim"), {"autostart": False},
             {"command_timeout", "hold_timeout", "brake_damping", "effort_limit"}),
-    "ik": (IkNode, "coop_ik", SHARED_PARAMETERS + IK_PARAMETERS, {},
-           {"k_clik", "duration", "hold"}),
-    "controller": (ControllerNode, "coop_controller", SHARED_PARAMETERS + CONTROLLER_PARAMETERS, {},
+    "ik": (IkNode, "coop_ik", schema.parameters_of("coop_ik"), {},
+           {"k_clik", "motion_duration", "motion_hold"}),
+    "controller": (ControllerNode, "coop_controller", schema.parameters_of("coop_controller"), {},
                    {"gains.kp", "gains.kd", "gains.k_object", "gains.kf", "gains.ki",
                     "gains.force_integral_limit", "gains.squeeze", "control_law",
                     "soft_start_threshold", "soft_start_time"}),
@@ -162,7 +164,7 @@ def test_bad_start_value_is_a_parameter_error_naming_the_parameter(context, key,
 
 @pytest.mark.parametrize("key, name", [("sim", "control_period"), ("sim", "true_radius"),
                                        ("sim", "object.mass"), ("ik", "k_clik"),
-                                       ("ik", "duration"), ("sim", "command_timeout")])
+                                       ("ik", "motion_duration"), ("sim", "command_timeout")])
 def test_zero_for_a_positive_quantity_is_rejected_at_start(context, key, name):
     with pytest.raises(ParameterError, match=f"'{name}'"):
         make_node(context, key, **{name: 0.0}).destroy_node()

@@ -16,8 +16,8 @@ import pytest
 import yaml
 
 from coop_bringup.processes import stop_processes
-from coop_model.parameters import (CommandLineParameters, ParameterError, check_parameter_file,
-                                   default_parameter_file, split_ros_arguments)
+from coop_bringup.config import parameter_file as default_parameter_file
+from coop_model.parameters import (CommandLineParameters, ParameterError, check_parameter_file, split_ros_arguments)
 
 VENV_BIN = Path(sys.executable).parent
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import yaml
 
-from coop_model.parameters import (CaseStudyParameters, ParameterError, default_parameter_file,
-                                   load_parameter_file)
+from coop_bringup.config import parameter_file as default_parameter_file
+from coop_model.parameters import (CaseStudyParameters, ParameterError, load_parameter_file)
 
 
 def _shared():
@@ -34,14 +34,14 @@ def test_node_section_adds_to_the_shared_section():
     ("arm.link_lengths", [0.5, 0.3], "'arm.link_com' must have 2 values"),
     ("arm.link_mass", [3.0, 2.0, -1.0], "'arm.link_mass' must be positive, got \\[3.0, 2.0, -1.0\\]"),
     ("arm.link_inertia", [0.1, float("nan"), 0.1], "'arm.link_inertia' must be finite"),
-    ("gains.kp", [1.0] * 5, "'gains.kp' must have 6 values, got 5"),
+    ("gains.kp", [1.0] * 5, "'gains.kp' must have 6 values \\(one per joint of both arms\\), got 5"),
     ("gains.kd", [1.0, 1.0, 1.0, 1.0, 1.0, 0.0], "'gains.kd' must be positive"),
     ("object.radius", 0.0, "'object.radius' must be positive, got 0.0"),
     ("object.mass", float("inf"), "'object.mass' must be finite"),
     ("gravity", "9.81", "'gravity' must be a number, got '9.81'"),
     ("arm1_base", [0.0], "'arm1_base' must have 2 values"),
     ("arm.link_com", [0.6, 0.15, 0.05], "'arm.link_com' must lie on the links"),
-    ("gains.k_object", "high", "'gains.k_object' must be a list of 3 numbers, got 'high'"),
+    ("gains.k_object", "high", "'gains.k_object' must be a list of numbers, got 'high'"),
 ])
 def test_bad_value_is_an_error_naming_the_field_and_value(key, value, message):
     flat = _shared()

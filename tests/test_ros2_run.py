@@ -117,7 +117,7 @@ def test_install_tree_indexes_every_package_and_ships_the_parameter_file(workspa
 
 def test_installed_environment_imports_the_install_tree_and_its_parameter_file(workspace):
     env = _local_setup_env(workspace["install"])
-    probe = ("import coop_sim.sim_node as s; from coop_model.parameters import default_parameter_file "
+    probe = ("import coop_sim.sim_node as s; from coop_bringup.config import parameter_file "
              "as f; print(s.__file__); print(f())")
     result = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True,
                             timeout=120, cwd=workspace["install"])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from coop_model import CaseStudyParameters, CooperativeModel
-from coop_model.parameters import default_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
 from coop_sim.simulator import ClosedChainSimulator
 
 DT = 1e-3

@@ -11,7 +11,7 @@ from coop_bringup import sweep
 from coop_bringup.sweep import (CSV_FIELDS, SweepError, SweepGrid, internal_force_slopes,
                                 main_sweep, run_sweep)
 from coop_control.laws import available_laws
-from coop_model.parameters import default_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
 
 DURATION = 0.8
 GRID = dict(radius_errors_mm=(0.0, 5.0), gain_scales=(1.0,), duration=DURATION)

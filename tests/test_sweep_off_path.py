@@ -13,7 +13,8 @@ from coop_bringup.sweep import (MARKER, SCALABLE_GAINS, SweepError, SweepGrid, m
                                 run_sweep)
 from coop_bringup.sweep_point import scale_gains
 from coop_bringup import sweep
-from coop_model.parameters import CaseStudyParameters, Gains, default_parameter_file
+from coop_bringup.config import parameter_file as default_parameter_file
+from coop_model.parameters import CaseStudyParameters, Gains
 
 DURATION = 0.4
 QUICK = ["--laws", "joint_space", "--radius-errors=0", "--gain-scales", "1",

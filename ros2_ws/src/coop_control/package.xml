@@ -7,7 +7,11 @@
   <maintainer email="team@coop-manipulation.invalid">coop team</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>coop_model</exec_depend>
+  <exec_depend>coop_ros</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>

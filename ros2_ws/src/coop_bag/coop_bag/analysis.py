@@ -11,6 +11,10 @@
 - A switched run also gets the steady state before each switch: the mean over the
   ``window`` before the switch time (samples with t_s - window <= t < t_s).
 - Every run gets its verdict (:mod:`coop_bag.verdicts`) under ``thresholds``.
+- The nominal model of a run is the one its controller believed: the parameters its
+  bag carries (:mod:`coop_bag.provenance`); a bag without them (an older bag) is
+  analysed with the project's default model, and metrics.json, the report and the
+  CLI say so.
 """
 from __future__ import annotations
 
@@ -20,9 +24,11 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from coop_model.parameters import CaseStudyParameters
 from coop_model.verdict import VerdictThresholds
 
 from .errors import BagError
+from .provenance import recorded_parameters
 from .reader import open_bag
 from .runinfo import RunInfo, run_info
 from .series import RunSeries, series_from_bag
@@ -30,18 +36,34 @@ from .verdicts import verdict_entry
 
 __all__ = ["nominal_model", "desired_object_pose", "object_error", "steady_state_mean",
            "metrics_from_series", "metrics_document", "switch_metrics", "analyze",
-           "STEADY_WINDOW", "wrap"]
+           "model_warning", "STEADY_WINDOW", "RECORDED_MODEL", "DEFAULT_MODEL", "wrap"]
 
 #: "steady state means the mean over the last 0.2 s" (case-study.md section 5).
 STEADY_WINDOW = 0.2
 _EPS = 1e-9
+#: metrics.json ``model`` of a run: from its bag's parameters, or the project's default
+RECORDED_MODEL = "recorded"
+DEFAULT_MODEL = "default (the bag carries no parameters)"
 
 
-def nominal_model():
-    """The nominal cooperative model from the project's parameter file."""
+def nominal_model(parameters: CaseStudyParameters | None = None):
+    """The nominal cooperative model of ``parameters`` (default: the project's
+    shipped parameters, :mod:`coop_model.schema`)."""
     from coop_model import CooperativeModel
-    from coop_model.parameters import CaseStudyParameters, default_parameter_file
-    return CooperativeModel.from_parameters(CaseStudyParameters.from_file(default_parameter_file()))
+    if parameters is None:
+        parameters = CaseStudyParameters.defaults()
+    return CooperativeModel.from_parameters(parameters)
+
+
+def model_warning(document: dict[str, Any]) -> str | None:
+    """One line naming the runs of a metrics document analysed with the default model,
+    None when every run had its own."""
+    names = [name for name, m in document["laws"].items() if m["model"] != RECORDED_MODEL]
+    if not names:
+        return None
+    return (f"{', '.join(names)}: analysed with the project's default nominal model: the "
+            f"bag carries no parameters (an older bag), so the object error holds only if "
+            f"the run used the default parameters")
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray | float:
@@ -143,8 +165,7 @@ def switch_metrics(series: RunSeries, error: np.ndarray, info: RunInfo,
 def metrics_document(runs: Iterable[RunSeries], model: Any | None = None,
                      errors: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
     """{"laws": {name: metrics}} for several runs (``run.law`` names them; they must be
-    distinct)."""
-    model = nominal_model() if model is None else model
+    distinct); ``errors`` by name, else computed with ``model`` (default: the project's)."""
     laws: dict[str, Any] = {}
     sources: dict[str, str] = {}
     for run in runs:
@@ -157,24 +178,28 @@ def metrics_document(runs: Iterable[RunSeries], model: Any | None = None,
     return {"laws": laws}
 
 
-def analyze(bags: Iterable[str | Path], out_dir: str | Path, *, model: Any | None = None,
-            figures: bool = True, thresholds: VerdictThresholds | None = None) -> dict[str, Any]:
+def analyze(bags: Iterable[str | Path], out_dir: str | Path, *, figures: bool = True,
+            thresholds: VerdictThresholds | None = None) -> dict[str, Any]:
     """Read ``bags``, judge every run under ``thresholds`` (default
     :class:`VerdictThresholds`), write metrics.json, report.md and the figures into
-    ``out_dir``; returns the metrics document (``document["laws"][name]["verdict"]``)."""
-    model = nominal_model() if model is None else model
+    ``out_dir``; returns the metrics document (``document["laws"][name]["verdict"]``;
+    ``["model"]`` is :data:`RECORDED_MODEL` or :data:`DEFAULT_MODEL`)."""
     thresholds = VerdictThresholds() if thresholds is None else thresholds
     opened = [open_bag(b) for b in bags]
     if not opened:
         raise BagError("no bags given")
     infos = [run_info(bag) for bag in opened]
+    recorded = [recorded_parameters(bag) for bag in opened]
+    default = nominal_model() if any(p is None for p in recorded) else None
+    models = [default if p is None else nominal_model(p) for p in recorded]
     runs = [series_from_bag(bag, info.name) for bag, info in zip(opened, infos)]
-    errors = {r.law: object_error(r, model) for r in runs}
-    document = metrics_document(runs, model, errors)
-    for bag, info, run in zip(opened, infos, runs):
+    errors = {r.law: object_error(r, m) for r, m in zip(runs, models)}
+    document = metrics_document(runs, errors=errors)
+    for bag, info, run, parameters in zip(opened, infos, runs, recorded):
         entry = document["laws"][run.law]
         entry.update(verdict_entry(bag, info, entry["steady_state"]["object_error"], thresholds))
         entry["switches"] = switch_metrics(run, errors[run.law], info)
+        entry["model"] = DEFAULT_MODEL if parameters is None else RECORDED_MODEL
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,8 @@
 """``coop_bag``: record, play, analyze, recover and inspect rosbag2-compatible MCAP bags.
 
     coop_bag record -o DIR [--topics T ...] [--law LAW] [--duration S]
-                    [--switch-at T --switch-to LAW] [--use-sim-time] [--ros-args ...]
+                    [--switch-at T --switch-to LAW] [--params-file FILE] [--use-sim-time]
+                    [--ros-args ...]
     coop_bag play BAG [--rate R] [--start-offset S] [--topics T ...] [--remap OLD:=NEW ...]
     coop_bag analyze BAG [BAG ...] --out DIR [--position-tolerance M ...]
     coop_bag recover BAG
@@ -75,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
                           f"custom_data coop.switches); {SWITCH_TIME.describe()}, "
                           "at most --duration")
     rec.add_argument("--switch-to", metavar="LAW", help="law switched to at --switch-at")
+    rec.add_argument("--params-file", metavar="FILE",
+                     help="the run's resolved ROS 2 parameter file, stored in the bag as the "
+                          "attachment parameters.yaml (analyze takes the run's nominal model "
+                          "from it)")
     rec.add_argument("--custom", action="append", default=[], metavar="KEY=VALUE",
                      help="extra custom_data entry in metadata.yaml")
     rec.add_argument("--use-sim-time", action="store_true", help="log times from /clock")
@@ -148,7 +153,7 @@ def _install_stop_handlers() -> threading.Event:
 
 
 def _spin_until(node: object, done: Callable[[], bool], stop: threading.Event) -> None:
-    from coop_model.ros_support import make_executor, spin_until
+    from coop_ros.runtime import make_executor, spin_until
 
     executor = make_executor()
     executor.add_node(node)
@@ -169,8 +174,10 @@ def _ros_init(ros_args: list[str]) -> None:
 def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
     import rclpy
 
+    from .provenance import read_parameters_file
     from .recorder import Recorder
 
+    parameters = None if args.params_file is None else read_parameters_file(args.params_file)
     custom = {}
     for item in args.custom:
         if "=" not in item:
@@ -192,7 +199,8 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
         recorder = Recorder(args.output, topics=args.topics, law=args.law, custom_data=custom,
                             use_sim_time=args.use_sim_time, compression=args.compression,
                             chunk_size=args.chunk_size, chunk_interval=args.chunk_interval,
-                            queue_depth=args.queue_depth, exclude=args.exclude)
+                            queue_depth=args.queue_depth, exclude=args.exclude,
+                            parameters_yaml=parameters)
         deadline = None if args.stop_after is None else time.monotonic() + args.stop_after
         try:
             _spin_until(recorder, lambda: recorder.error is not None or
@@ -234,13 +242,16 @@ def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from .analysis import analyze
+    from .analysis import analyze, model_warning
     from .verdicts import verdict_of
 
     thresholds = VerdictThresholds(
         position_tolerance=args.position_tolerance, orientation_tolerance=args.orientation_tolerance,
         max_missed_commands=args.max_missed_commands, max_saturation_steps=args.max_saturation_steps)
     document = analyze(args.bags, args.out, figures=not args.no_figures, thresholds=thresholds)
+    warning = model_warning(document)
+    if warning:
+        print(f"coop_bag analyze: warning: {warning}", file=sys.stderr)
     failed = 0
     for name, metrics in document["laws"].items():
         verdict = verdict_of(metrics)
@@ -266,13 +277,19 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
+    from .provenance import PARAMETERS_ATTACHMENT, SOFTWARE_RECORD
     from .reader import open_bag
 
     bag = open_bag(args.bag)
     stats = bag.statistics
     start, end = stats.message_start_time, stats.message_end_time
+    parameters = bag.attachments.get(PARAMETERS_ATTACHMENT)
     print(json.dumps({
         "path": str(bag.mcap_path), "law": bag.law, "custom_data": bag.custom_data,
+        "parameters": None if parameters is None else {
+            "attachment": parameters.name, "media_type": parameters.media_type,
+            "bytes": len(parameters.data)},
+        "software": bag.metadata_records.get(SOFTWARE_RECORD),
         "messages": stats.message_count, "duration_s": (end - start) * 1e-9,
         "start_ns": start, "chunks": len(bag.chunk_indexes),
         "compression": sorted({i.compression for i in bag.chunk_indexes}),

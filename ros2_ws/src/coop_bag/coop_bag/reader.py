@@ -17,7 +17,7 @@ from typing import Any, Iterable, Iterator
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Schema
+from mcap.records import Attachment, Channel, Schema
 
 from .errors import BagError
 from .metadata import LAW_KEY, METADATA_FILE, read_metadata
@@ -88,7 +88,9 @@ def check_mcap_file(path: Path) -> None:
 
 @dataclass
 class BagFile:
-    """An opened, validated bag: its summary, topics and metadata."""
+    """An opened, validated bag: its summary, topics, metadata (``metadata``: the
+    metadata.yaml mapping; ``metadata_records``: the MCAP metadata records by name) and
+    attachments by name."""
 
     path: Path
     mcap_path: Path
@@ -100,6 +102,8 @@ class BagFile:
     metadata: dict[str, Any] | None
     custom_data: dict[str, str] = field(default_factory=dict)
     statistics: Any = None
+    metadata_records: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, Attachment] = field(default_factory=dict)
 
     @property
     def topics(self) -> dict[str, str]:
@@ -178,9 +182,8 @@ def open_bag(path: str | Path) -> BagFile:
             reader = make_reader(stream)
             header = reader.get_header()
             summary = reader.get_summary()
-            metadata_records = {}
-            for record in reader.iter_metadata():
-                metadata_records[record.name] = dict(record.metadata)
+            records = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
+            attachments = {a.name: a for a in reader.iter_attachments()}
     except BagError:
         raise
     except (McapError, EOFError, struct.error, ValueError, KeyError, IndexError) as exc:
@@ -190,9 +193,9 @@ def open_bag(path: str | Path) -> BagFile:
     if summary is None:
         raise BagError(f"{mcap_path}: MCAP file without summary; run `coop_bag recover` on it")
     info = read_metadata(directory) if directory is not None and (directory / METADATA_FILE).exists() else None
-    custom: dict[str, str] = dict(metadata_records.get("coop_bag", {}))
+    custom: dict[str, str] = dict(records.get("coop_bag", {}))
     if info and isinstance(info.get("custom_data"), dict):
         custom.update({str(k): str(v) for k, v in info["custom_data"].items()})
     return BagFile(Path(path), mcap_path, directory, header.profile, dict(summary.channels),
                    dict(summary.schemas), list(summary.chunk_indexes), info, custom,
-                   summary.statistics)
+                   summary.statistics, records, attachments)

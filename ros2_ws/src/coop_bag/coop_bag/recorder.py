@@ -42,7 +42,9 @@ class Recorder(Node):
     """Record topics into a new bag directory ``output``.
 
     ``topics=None`` records every topic of the graph.  ``law`` is stored as custom data
-    ``coop.control_law`` (what ``coop_bag analyze`` names the run by).  Bad arguments
+    ``coop.control_law`` (what ``coop_bag analyze`` names the run by);
+    ``parameters_yaml``, the run's resolved parameter file (text), as the attachment
+    ``parameters.yaml`` (the analysis's nominal model).  Bad arguments
     (topic names, queue depth, discovery period, and what :class:`BagWriter` checks)
     raise BagError before any file or ROS entity exists.
     """
@@ -52,7 +54,8 @@ class Recorder(Node):
                  use_sim_time: bool = False, compression: str = "zstd",
                  chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_interval: float = 1.0,
                  queue_depth: int = 5000, discovery_period: float = 0.25,
-                 exclude: Iterable[str] = (), node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
+                 exclude: Iterable[str] = (), node_name: str = NODE_NAME,
+                 parameters_yaml: str | None = None, **node_kwargs: Any) -> None:
         wanted = None if topics is None else {valid_topic(t, "topics") for t in topics}
         excluded = {valid_topic(t, "exclude") for t in exclude}
         QUEUE_DEPTH.check("queue_depth", queue_depth)
@@ -62,7 +65,8 @@ class Recorder(Node):
             custom[LAW_KEY] = law
         # Fails (BagError) before any ROS entity exists: exists / unwritable / disk full.
         self.writer = BagWriter(output, compression=compression, chunk_size=chunk_size,
-                                chunk_interval=chunk_interval, custom_data=custom)
+                                chunk_interval=chunk_interval, custom_data=custom,
+                                parameters_yaml=parameters_yaml)
         overrides = list(node_kwargs.pop("parameter_overrides", []))
         if use_sim_time:
             overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))

@@ -6,34 +6,47 @@ The new file is written beside the old one (a hidden directory in the bag) and t
 renamed over it, so the original stays whole until its replacement is complete;
 ``metadata.yaml`` is rewritten from what the new file holds (counts, start, duration)
 and its custom data gain ``coop.recovered: "true"``: the run may be incomplete.
+The run's parameters (attachment ``parameters.yaml``) and its ``coop.software``
+record are kept: the writer puts both at the start of the file, before any chunk.
+An older bag without a software record gets the recovering installation's.
 """
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from .errors import BagError
 from .metadata import METADATA_FILE, RECOVERED_KEY, read_metadata
+from .provenance import SOFTWARE_RECORD, parameters_text
 from .reader import MCAP_MAGIC, resolve_mcap
 from .writer import BagWriter
 
-__all__ = ["recover_bag", "scan_unfinished"]
+__all__ = ["recover_bag", "scan_unfinished", "Unfinished"]
 
 
-def scan_unfinished(mcap_path: Path) -> tuple[dict[int, Schema], dict[int, Channel],
-                                              list[Message], dict[str, dict[str, str]], str]:
-    """Schemas, channels, messages and metadata records readable from a possibly
-    truncated MCAP file, up to the first incomplete record; and why reading stopped."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    messages: list[Message] = []
-    metadata: dict[str, dict[str, str]] = {}
-    stop = "end of file"
+@dataclass
+class Unfinished:
+    """The records readable from a possibly truncated MCAP file, up to the first
+    incomplete one (schemas and channels by id, metadata and attachments by name), and
+    why reading stopped."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[Message] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, Attachment] = field(default_factory=dict)
+    stopped: str = "end of file"
+
+
+def scan_unfinished(mcap_path: Path) -> Unfinished:
+    """Read what is readable of ``mcap_path`` (see :class:`Unfinished`)."""
+    found = Unfinished()
     with mcap_path.open("rb") as stream:
         if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise BagError(f"{mcap_path}: not an MCAP file (bad magic), nothing to recover")
@@ -42,16 +55,18 @@ def scan_unfinished(mcap_path: Path) -> tuple[dict[int, Schema], dict[int, Chann
         try:
             for record in reader.records:
                 if isinstance(record, Schema):
-                    schemas[record.id] = record
+                    found.schemas[record.id] = record
                 elif isinstance(record, Channel):
-                    channels[record.id] = record
+                    found.channels[record.id] = record
                 elif isinstance(record, Message):
-                    messages.append(record)
+                    found.messages.append(record)
                 elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
+                    found.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Attachment):
+                    found.attachments[record.name] = record
         except Exception as exc:  # noqa: BLE001 - truncation shows up as any parse error
-            stop = f"{exc.__class__.__name__} {exc}".strip()
-    return schemas, channels, messages, metadata, stop
+            found.stopped = f"{exc.__class__.__name__} {exc}".strip()
+    return found
 
 
 def _offered_qos(channel: Channel) -> list[dict[str, Any]]:
@@ -89,22 +104,23 @@ def recover_bag(path: str | Path) -> dict[str, Any]:
         raise BagError(f"{mcap_path}: empty file, nothing to recover")
     bag_dir = mcap_path.parent
     listed = _listed_custom_data(bag_dir, mcap_path.name)
-    schemas, channels, messages, metadata, stopped = scan_unfinished(mcap_path)
-    custom = {**metadata.get("coop_bag", {}), **listed, RECOVERED_KEY: "true"}
+    found = scan_unfinished(mcap_path)
+    custom = {**found.metadata.get("coop_bag", {}), **listed, RECOVERED_KEY: "true"}
     work = bag_dir / f".{mcap_path.name}.recovering"
     if work.exists():
         shutil.rmtree(work)  # what an interrupted recover left
     writer = BagWriter(work, custom_data=custom, min_free_bytes=size, chunk_interval=None,
-                       file_name=mcap_path.name)
+                       file_name=mcap_path.name, software=found.metadata.get(SOFTWARE_RECORD),
+                       parameters_yaml=parameters_text(found.attachments, mcap_path))
     try:
         ids: dict[int, int] = {}
-        for cid in sorted(channels):
-            channel = channels[cid]
-            schema = schemas.get(channel.schema_id)
+        for cid in sorted(found.channels):
+            channel = found.channels[cid]
+            schema = found.schemas.get(channel.schema_id)
             if schema is None:
                 continue
             ids[cid] = writer.add_topic(channel.topic, schema.name, _offered_qos(channel))
-        for message in messages:
+        for message in found.messages:
             if message.channel_id in ids:
                 writer.write(ids[message.channel_id], message.data, message.log_time,
                              message.publish_time)
@@ -117,4 +133,5 @@ def recover_bag(path: str | Path) -> dict[str, Any]:
         raise
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return {"messages": writer.message_count, "topics": writer.topic_counts(), "stopped": stopped}
+    return {"messages": writer.message_count, "topics": writer.topic_counts(),
+            "stopped": found.stopped}

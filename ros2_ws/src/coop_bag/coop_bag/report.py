@@ -1,12 +1,15 @@
 """``report.md``: the verdict line, the table comparing the runs, the paper's claims
-checked, one section per run (verdict, facts, notes, switches), the figures.
+checked, one section per run (verdict, facts, nominal model, notes, switches), the
+figures.
 
 The first line says whether every run passed and names each run that failed, is
-partial (a recovered bag) or switched laws."""
+partial (a recovered bag) or switched laws; the next, when some run's bag carries no
+parameters, warns that those runs were analysed with the default model."""
 from __future__ import annotations
 
 from typing import Any, Sequence
 
+from .analysis import model_warning
 from .series import RunSeries
 from .verdicts import verdict_of
 
@@ -59,7 +62,8 @@ def _run_section(name: str, m: dict[str, Any], source: str) -> list[str]:
              f"- simulated {facts['simulated_s']:.3f} s of {facts['requested_duration']:.3f} s "
              f"requested; missed commands {facts['missed_commands']}; saturation steps "
              f"{facts['saturation_steps']}; diverged: {'yes' if facts['diverged'] else 'no'}; "
-             f"finite: {'yes' if facts['finite'] else 'no'}"]
+             f"finite: {'yes' if facts['finite'] else 'no'}",
+             f"- nominal model: {m['model']}"]
     lines += [f"- note: {note}" for note in m["notes"]]
     for switch in m["switches"]:
         lines.append(f"- law switch: {_switch_text(switch)}")
@@ -75,12 +79,16 @@ def report_markdown(document: dict[str, Any], runs: Sequence[RunSeries],
                     figures: Sequence[str]) -> str:
     """Markdown text of the report for a metrics document."""
     laws = document["laws"]
-    lines = [headline(document), "", "# Cooperative manipulation: comparison of the control laws", "",
-             "Steady state = mean over the last 0.2 s of each run; object error = desired "
-             "(nominal kinematics of the joint reference) minus measured object pose. SI units.", "",
-             "| run | e_x [m] | e_y [m] | e_yaw [rad] | h_i f_x [N] | h_i f_y [N] | h_i m_z [N m] "
-             "| arm 2 f_x [N] | arm 2 f_y [N] | peak arm 2 abs(f) [N] | samples | verdict |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    warning = model_warning(document)
+    lines = [headline(document), ""]
+    if warning:
+        lines += [f"**Warning: {warning}.**", ""]
+    lines += ["# Cooperative manipulation: comparison of the control laws", "",
+              "Steady state = mean over the last 0.2 s of each run; object error = desired "
+              "(the run's nominal kinematics of its joint reference) minus measured pose. SI units.", "",
+              "| run | e_x [m] | e_y [m] | e_yaw [rad] | h_i f_x [N] | h_i f_y [N] | h_i m_z [N m] "
+              "| arm 2 f_x [N] | arm 2 f_y [N] | peak arm 2 abs(f) [N] | samples | verdict |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for law, m in laws.items():
         ss = m["steady_state"]
         cells = [*ss["object_error"], *ss["internal_wrench"], *ss["arm2_tip_force"],

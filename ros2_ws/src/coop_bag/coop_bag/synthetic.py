@@ -16,6 +16,9 @@ Runs off the happy path: ``nan_after`` makes the joint states, object pose and
 wrenches NaN from that time on (a diverged run, with ``diagnostics`` holding
 ``("diverged", "true")``); ``custom_data`` adds the run's custom data (e.g.
 ``coop.duration``, ``coop.switches``) to the law.
+
+Any other :class:`RunSeries` (a closed-loop run's, say) can be written the same way,
+its parameter file attached (``parameters_yaml``): a bag of a recorded run.
 """
 from __future__ import annotations
 
@@ -62,10 +65,10 @@ def _ramp(t: np.ndarray, settle: float) -> np.ndarray:
 def synthetic_series(run: SyntheticRun = SyntheticRun(), model: Any | None = None) -> RunSeries:
     """The in-memory truth of a synthetic run."""
     from coop_model import JOINT_NAMES
-    from coop_model.parameters import CaseStudyParameters, default_parameter_file
+    from coop_model.parameters import CaseStudyParameters
 
     model = nominal_model() if model is None else model
-    params = CaseStudyParameters.from_file(default_parameter_file())
+    params = CaseStudyParameters.defaults()
     q0 = np.asarray(params.initial_joint_positions, dtype=float)
     steps = int(round(run.duration / run.period))
     t = np.arange(steps + 1) * run.period
@@ -127,9 +130,15 @@ def _stamp(msg: Any, ns: int) -> None:
 
 def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
                         full_graph: bool = False, model: Any | None = None,
-                        compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE
+                        compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE,
+                        series: RunSeries | None = None, parameters_yaml: str | None = None
                         ) -> RunSeries:
-    """Write the synthetic run as a bag at ``path``; returns its in-memory series."""
+    """Write the synthetic run as a bag at ``path``; returns its in-memory series.
+
+    ``series`` replaces the synthetic series of ``run`` (its four analysis topics share
+    the pose times; the law is ``series.law``; ``run`` still gives the custom data and
+    the other topics of ``full_graph``); ``parameters_yaml`` is attached as the run's
+    parameter file."""
     from builtin_interfaces.msg import Duration
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import Point, PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
@@ -139,9 +148,10 @@ def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
     from visualization_msgs.msg import Marker, MarkerArray
 
-    series = synthetic_series(run, model)
-    bag = BagWriter(path, custom_data={LAW_KEY: run.law, **dict(run.custom_data)},
-                    compression=compression, chunk_size=chunk_size, chunk_interval=None)
+    series = synthetic_series(run, model) if series is None else series
+    bag = BagWriter(path, custom_data={LAW_KEY: series.law, **dict(run.custom_data)},
+                    compression=compression, chunk_size=chunk_size, chunk_interval=None,
+                    parameters_yaml=parameters_yaml)
     volatile = [qos_to_dict(recording_qos(True, False, 10))]
     latched = [qos_to_dict(recording_qos(True, True, 1))]
     ch = {name: bag.add_topic(name, type_name, latched if name == "/joint_reference" else volatile)
@@ -169,7 +179,7 @@ def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
 
     statuses = {"coop_sim": {"missed_commands": "0", "saturation_steps": "0", **dict(run.diagnostics)},
                 "coop_controller": {"loop_ms": "1.0"}}
-    t0 = run.t0_ns
+    t0 = series.t0_ns
     times = t0 + np.round(series.pose_time * 1e9).astype(np.int64)
     traj = JointTrajectory()
     _stamp(traj, t0)

@@ -2,6 +2,9 @@
 ``ros2``, ``ros2msg`` schemas, ``cdr`` messages, compressed chunks, summary and indexes)
 and ``metadata.yaml``.
 
+The run's parameter file goes in as an attachment and the software's version as a
+metadata record (:mod:`coop_bag.provenance`), both at the start of the file.
+
 Every completed chunk goes to the file with one unbuffered write, so after a crash
 (SIGKILL, power loss) the file holds every message up to its last complete chunk;
 ``coop_bag recover`` rebuilds the summary.  Chunks close at ``chunk_size`` bytes or
@@ -15,7 +18,7 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from mcap.writer import CompressionType, Writer
 
@@ -23,6 +26,8 @@ from .checks import CHUNK_INTERVAL, CHUNK_SIZE, FREE_BYTES
 from .errors import BagError
 from .metadata import (TopicRecord, build_metadata, dump_metadata, parse_run_data,
                        write_metadata)
+from .provenance import (PARAMETERS_ATTACHMENT, PARAMETERS_KEY, PARAMETERS_MEDIA_TYPE,
+                         PARAMETERS_POINTER, SOFTWARE_RECORD, check_parameters, software_metadata)
 from .qos import dump_qos_list
 from .schemas import full_message_definition, type_hash
 
@@ -86,9 +91,14 @@ class _UnbufferedFile:
 class BagWriter:
     """A bag being written.  Not thread safe: use it from one thread.
 
-    The arguments (chunk size and interval, free space, the run's custom data) and
-    the output place are checked before anything is created: BagError names the
-    argument and its allowed range, or what is wrong with the place.
+    The arguments (chunk size and interval, free space, the run's custom data and
+    parameters) and the output place are checked before anything is created: BagError
+    names the argument and its allowed range, or what is wrong with the place.
+
+    ``parameters_yaml``: the run's ROS 2 parameter file (its text), stored as the
+    attachment ``parameters.yaml``; custom data ``coop.parameters`` then points at it
+    (the writer owns that key).  ``software``: the ``coop.software`` record (default:
+    this installation's; ``recover`` passes the original's).
 
     >>> bag = BagWriter("runs/joint_space", custom_data={"coop.control_law": "joint_space"})
     >>> cid = bag.add_topic("/object/pose", "geometry_msgs/msg/PoseStamped", [qos_dict])
@@ -99,9 +109,17 @@ class BagWriter:
     def __init__(self, path: str | Path, *, compression: str = "zstd",
                  chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_interval: float | None = 1.0,
                  custom_data: dict[str, str] | None = None,
-                 min_free_bytes: int = MIN_FREE_BYTES, file_name: str | None = None) -> None:
+                 min_free_bytes: int = MIN_FREE_BYTES, file_name: str | None = None,
+                 parameters_yaml: str | None = None,
+                 software: Mapping[str, str] | None = None) -> None:
         self.path = Path(path)
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
+        self.custom_data.pop(PARAMETERS_KEY, None)
+        if parameters_yaml is not None:
+            check_parameters(parameters_yaml, "parameters_yaml")
+            self.custom_data[PARAMETERS_KEY] = PARAMETERS_POINTER
+        self.parameters_yaml = parameters_yaml
+        self.software = software_metadata() if software is None else dict(software)
         if compression not in available_compressions():
             raise BagError(f"compression {compression!r} not available; "
                            f"choose one of {', '.join(available_compressions())}")
@@ -160,9 +178,14 @@ class BagWriter:
 
     def _start_file(self) -> None:
         self._writer.start(profile="ros2", library=LIBRARY)
+        # Early, outside any chunk: survives a crash, so `recover` keeps it.
         if self.custom_data:
-            # Early, outside any chunk: survives a crash, so `recover` keeps it.
             self._writer.add_metadata("coop_bag", dict(self.custom_data))
+        self._writer.add_metadata(SOFTWARE_RECORD, dict(self.software))
+        if self.parameters_yaml is not None:
+            now = time.time_ns()
+            self._writer.add_attachment(now, now, PARAMETERS_ATTACHMENT, PARAMETERS_MEDIA_TYPE,
+                                        self.parameters_yaml.encode("utf-8"))
 
     def _guard(self, action: Any) -> Any:
         try:

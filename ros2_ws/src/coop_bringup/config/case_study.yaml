@@ -1,61 +1,97 @@
-# Parameters of the cooperative two-arm case study (case-study.md, sections 1 and 3-5).
-# One file for every node: the `/**:` section is shared, the per-node sections add to it
-# (and win where a key is repeated). SI units, radians.
+# Parameters of the cooperative two-arm case study: generated from
+# coop_model/schema.py (python -m coop_model.schema --yaml); do not edit by hand.
+# The `/**` section is shared by every node; a node's own section adds to it.
+# SI units, radians.  Reference: docs/parameters.md.
 /**:
   ros__parameters:
+    # gravitational acceleration g0, along -y [m/s^2]
     gravity: 9.81
+    # control and simulation period T [s]
     control_period: 0.001
     arm:
+      # link lengths L_k of each arm [m]
       link_lengths: [0.5, 0.3, 0.1]
+      # joint to centre of mass distances l_ck (at most L_k) [m]
       link_com: [0.25, 0.15, 0.05]
+      # link masses m_k [kg]
       link_mass: [3.0, 2.0, 1.0]
+      # link inertias I_k about the centre of mass [kg m^2]
       link_inertia: [0.0625, 0.015, 0.0008333333333333334]
+    # world position (x, y) of arm 1's first joint [m]
     arm1_base: [0.0, 0.0]
+    # world position (x, y) of arm 2's first joint [m]
     arm2_base: [1.0, 0.0]
     object:
+      # object mass m_o [kg]
       mass: 1.0
+      # object moment of inertia I_o about its centre [kg m^2]
       inertia: 0.05
-      radius: 0.1          # nominal radius: what the IK and the controller believe
+      # nominal object radius: what the IK and the controller believe [m]
+      radius: 0.1
     initial:
-      # nominal initial configuration q1 = (pi/2, -pi/2, 0), q2 = (pi/2, pi/2, 0)
+      # nominal initial configuration q(0) = (q_1, q_2) [rad]
       joint_positions: [1.5707963267948966, -1.5707963267948966, 0.0, 1.5707963267948966, 1.5707963267948966, 0.0]
+      # initial object pose (x, y, phi) [m, m, rad]
       object_pose: [0.5, 0.5, 0.0]
     gains:
-      kp: [12000.0, 9000.0, 5000.0, 12000.0, 9000.0, 5000.0]   # joint-space law (10)
-      kd: [25.0, 20.0, 15.0, 25.0, 20.0, 15.0]                 # both laws
-      k_object: [10000.0, 10000.0, 10000.0]                    # object-space law (15)
-      # object_space_force law (issue 7): internal-force loop on h_i = (h_1 - h_2)/2,
-      # per component (fx, fy, mz); stable at 1 kHz with the one-step measurement delay
-      # while kf + ki * control_period / 2 < 1 (see docs/beyond_the_paper.md)
-      kf: [0.2, 0.2, 0.2]                                      # proportional, N/N
-      ki: [300.0, 300.0, 300.0]                                # integral, 1/s
-      force_integral_limit: [50.0, 50.0, 5.0]                  # anti-windup clamp, N, N, N m
-      squeeze: 0.0   # desired internal wrench: normal force [N] along the grasp axis (>0 compresses), or [fx, fy, mz] in the object frame
+      # joint-space law (10): stiffness diag K_p [N m/rad]
+      kp: [12000.0, 9000.0, 5000.0, 12000.0, 9000.0, 5000.0]
+      # damping diag K_D of laws (10) and (15) [N m s/rad]
+      kd: [25.0, 20.0, 15.0, 25.0, 20.0, 15.0]
+      # object-space law (15): stiffness diag K [N/m, N/m, N m/rad]
+      k_object: [10000.0, 10000.0, 10000.0]
+      # object_space_force law: internal-force proportional gain diag (fx, fy, mz); stable while kf + ki T / 2 < 1 [N/N]
+      kf: [0.2, 0.2, 0.2]
+      # object_space_force law: internal-force integral gain diag (fx, fy, mz) [1/s]
+      ki: [300.0, 300.0, 300.0]
+      # object_space_force law: anti-windup clamp of the integral (fx, fy, mz) [N, N, N m]
+      force_integral_limit: [50.0, 50.0, 5.0]
+      # object_space_force law: desired normal force along the grasp axis (> 0 compresses) [N]
+      squeeze: 0.0
 
 coop_sim:
   ros__parameters:
-    true_radius: 0.105     # the simulated ("true") object is larger than the nominal one
-    mode: lock_step        # lock_step | real_time
-    duration: 0.0          # simulated seconds to run (0: until stopped)
+    # radius of the simulated (true) object [m]
+    true_radius: 0.105
+    # lock_step: the simulator owns time and waits for each answer; real_time: it steps on a wall-clock timer (set the controller's too)
+    mode: lock_step
+    # simulated seconds to run, then stop (0: until stopped) [s]
+    duration: 0.0
+    # start stepping at once (false: wait for ~/start)
     autostart: true
-    command_timeout: 1.0   # lock-step: wall seconds without a command before the fallback
-    hold_timeout: 0.05     # simulated seconds the last command is held, then braking
+    # lock-step: wall seconds to wait for a command before the fallback [s]
+    command_timeout: 1.0
+    # simulated seconds the last command is held when commands stop, before braking [s]
+    hold_timeout: 0.05
+    # damping B of the braking fallback, per joint [N m s/rad]
     brake_damping: [25.0, 20.0, 15.0, 25.0, 20.0, 15.0]
+    # largest torque magnitude applied per joint (commands are clipped) [N m]
     effort_limit: [1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0]
+    # simulated seconds between scene/markers messages [s]
     marker_period: 0.033
+    # simulated seconds between diagnostics messages [s]
     diagnostics_period: 0.1
 
 coop_ik:
   ros__parameters:
+    # CLIK gain K_clik (k_clik T < 2.785, RK4's limit) [1/s]
     k_clik: 500.0
+    # object goal (x, y, phi) of the task planned at start [m, m, rad]
     goal_pose: [0.3, 0.3, 0.7853981633974483]
-    duration: 0.5
-    hold: 1.5              # the CLIK keeps tracking the goal: the reference covers the 2 s run
+    # duration of a planned motion (fifth-order timing law) [s]
+    motion_duration: 0.5
+    # seconds the CLIK keeps tracking the goal after each motion (the reference's tail) [s]
+    motion_hold: 1.5
+    # delay from start-up to the motion's start [s]
     start_delay: 0.0
 
 coop_controller:
   ros__parameters:
-    control_law: joint_space    # joint_space | object_space | any installed plug-in law
-    mode: lock_step             # lock_step | real_time
-    soft_start_threshold: 0.02  # rad: a larger error when taking (back) control starts softly
-    soft_start_time: 0.5        # s
+    # the control law: joint_space (10), object_space (14)-(15), object_space_force, or any law installed in the coop_control.laws entry-point group
+    control_law: joint_space
+    # lock_step: answer each state, wrench laws wait for the state's wrenches; real_time: answer at once (set the simulator's too)
+    mode: lock_step
+    # largest joint error taken without a soft start when the controller takes (back) control [rad]
+    soft_start_threshold: 0.02
+    # time over which a soft start's reference shift dies out [s]
+    soft_start_time: 0.5

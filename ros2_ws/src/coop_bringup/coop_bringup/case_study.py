@@ -29,8 +29,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+from coop_model import schema
 from coop_model.parameters import (CaseStudyParameters, ParameterError, check_parameter_file,
-                                   default_parameter_file, load_parameter_file, require_scalar)
+                                   load_parameter_file)
 from coop_model.verdict import RunFacts, Verdict, VerdictThresholds, judge
 
 from . import outputs
@@ -42,17 +43,6 @@ LAWS_HELP = "joint_space, object_space, or any installed plug-in law"
 #: wall seconds without a simulated step before a --processes run is declared stalled
 STALL_TIMEOUT = 60.0
 NODES = ("coop_sim", "coop_ik", "coop_controller")
-
-
-def _node_specs() -> dict[str, tuple]:
-    """Each node's parameter specs (their types are checked before a node starts)."""
-    from coop_control.controller_node import CONTROLLER_PARAMETERS
-    from coop_ik.ik_node import IK_PARAMETERS
-    from coop_model.ros_support import SHARED_PARAMETERS
-    from coop_sim.sim_node import SIM_PARAMETERS
-    return {"coop_sim": SHARED_PARAMETERS + SIM_PARAMETERS,
-            "coop_ik": SHARED_PARAMETERS + IK_PARAMETERS,
-            "coop_controller": SHARED_PARAMETERS + CONTROLLER_PARAMETERS}
 
 
 def _finite(value: float, option: str, low: float, high: float, *, strict_low: bool = True) -> float:
@@ -70,7 +60,7 @@ class RunOptions:
                  switch_at: float | None, switch_to: str | None, record: Path | None,
                  thresholds: VerdictThresholds = VerdictThresholds()) -> None:
         from coop_control.laws import available_laws
-        from coop_model.ros_support import check_values
+        from coop_ros.parameters import check_values
         laws = available_laws()
         for name in (law, switch_to):
             if name is not None and name not in laws:
@@ -82,21 +72,24 @@ class RunOptions:
             _finite(switch_at, "--switch-at", 0.0, duration, strict_low=False)
         if true_radius is not None:
             _finite(true_radius, "--true-radius", 0.0, 10.0)
-        self.params_file = Path(params) if params else default_parameter_file()
         self.user_file = Path(params) if params else None
+        user: dict[str, dict[str, Any]] = {node: {} for node in NODES}
         if self.user_file is not None:
             check_parameter_file(self.user_file)     # unknown sections or keys: refused
-        # read every section once: a broken file is an error before anything starts
-        self.file_values = {node: load_parameter_file(self.params_file, node) for node in NODES}
-        for node, specs in _node_specs().items():
-            check_values(specs, self.file_values[node], f"parameter file {self.params_file}")
-        self.nominal = CaseStudyParameters.from_parameters(self.file_values["coop_controller"])
-        motion = require_scalar(self.file_values["coop_ik"], "duration")
+            # read every section once: a broken file is an error before anything starts
+            user = {node: load_parameter_file(self.user_file, node) for node in NODES}
+            for node in NODES:
+                check_values(node, user[node], f"parameter file {self.user_file}")
+        #: the user's file's values per node (empty without --params), and in force
+        self.file_values = user
+        self.values = {node: {**schema.defaults(node), **user[node]} for node in NODES}
+        self.nominal = CaseStudyParameters.from_parameters(self.values["coop_controller"])
+        motion = self.values["coop_ik"]["motion_duration"]
         self.law, self.duration, self.switch_at, self.switch_to = law, duration, switch_at, switch_to
         self.record = Path(record) if record else None
         self.thresholds = thresholds
         self.sim = {"duration": duration, **({"true_radius": true_radius} if true_radius else {})}
-        self.ik = {"hold": max(0.0, duration - motion)}
+        self.ik = {"motion_hold": max(0.0, duration - motion)}
         self.controller = {"control_law": law}
 
     @property
@@ -120,8 +113,7 @@ class RunOptions:
 
     def overrides(self, node: str, extra: dict[str, Any]) -> dict[str, Any]:
         """The user's parameter file section for ``node`` (if one was given) under ``extra``."""
-        user = self.file_values[node] if self.user_file is not None else {}
-        return {**user, **extra}
+        return {**self.file_values[node], **extra}
 
 
 def reference_sample(msg: Any, stamp_ns: int) -> np.ndarray:
@@ -180,11 +172,11 @@ class _ReferenceListener:
         from rclpy.node import Node
         from trajectory_msgs.msg import JointTrajectory
 
-        from coop_ik.ik_node import REFERENCE_QOS
+        from coop_ros.topics import JOINT_REFERENCE, REFERENCE_QOS
         self.latest = None
         self.node = Node("case_study_reference_listener", context=context,
                          start_parameter_services=False)
-        self.node.create_subscription(JointTrajectory, "joint_reference",
+        self.node.create_subscription(JointTrajectory, JOINT_REFERENCE,
                                       lambda msg: setattr(self, "latest", msg), REFERENCE_QOS)
 
 
@@ -263,8 +255,8 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
 
-    from coop_ik.ik_node import REFERENCE_QOS
-    from coop_model.ros_support import make_executor
+    from coop_ros.runtime import make_executor
+    from coop_ros.topics import JOINT_REFERENCE, REFERENCE_QOS
 
     bindir = Path(sys.executable).parent
     record = record or options.record
@@ -287,7 +279,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
         "t", m.clock.sec + 1e-9 * m.clock.nanosec), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     simulator: dict[str, str] = {}      # the simulator's latest diagnostics values
     references: list = []               # the IK's plan is out (the controller latches it too)
-    node.create_subscription(JointTrajectory, "joint_reference", references.append, REFERENCE_QOS)
+    node.create_subscription(JointTrajectory, JOINT_REFERENCE, references.append, REFERENCE_QOS)
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:

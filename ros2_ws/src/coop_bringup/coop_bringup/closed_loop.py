@@ -26,9 +26,8 @@ import numpy as np
 from coop_control.laws import ControlLaw, Measurement, Reference, make_law
 from coop_ik.clik import ClikPlanner, JointTrajectory
 from coop_model.cooperative import CooperativeModel
-from coop_model.parameters import (CaseStudyParameters, Gains, ParameterError,
-                                   default_parameter_file, load_parameter_file,
-                                   require_scalar, require_vector)
+from coop_model import schema
+from coop_model.parameters import CaseStudyParameters, Gains, ParameterError, load_parameter_file
 from coop_sim.simulator import ClosedChainSimulator
 
 __all__ = ["CaseStudyTask", "LawSwitch", "ClosedLoopRun", "plan_case_study",
@@ -47,10 +46,13 @@ class CaseStudyTask:
 
     @classmethod
     def from_file(cls, path=None) -> "CaseStudyTask":
-        """The ``coop_ik`` section of the parameter file (default: the project's)."""
-        params = load_parameter_file(path or default_parameter_file(), "coop_ik")
-        return cls(tuple(require_vector(params, "goal_pose", 3).tolist()),
-                   require_scalar(params, "duration"), require_scalar(params, "k_clik"))
+        """The ``coop_ik`` section of a parameter file over the schema's defaults (no
+        file: the shipped task)."""
+        values = schema.defaults("coop_ik")
+        if path is not None:
+            values.update(load_parameter_file(path, "coop_ik"))
+        task = schema.validate("coop_ik", values)
+        return cls(tuple(task["goal_pose"]), task["motion_duration"], task["k_clik"])
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter
 
 from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import IkNode
-from coop_model.ros_support import make_executor
+from coop_ros.runtime import make_executor
 from coop_sim.sim_node import SimNode
 
 __all__ = ["InProcessGraph", "GraphTimeout", "parameters"]

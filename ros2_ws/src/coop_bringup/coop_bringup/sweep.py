@@ -62,10 +62,11 @@ from typing import Any, Callable, Iterable, NoReturn, Sequence
 import numpy as np
 
 from coop_model.parameters import (CaseStudyParameters, ParameterError, check_parameter_file,
-                                   default_parameter_file, load_parameter_file)
+                                   load_parameter_file)
 from coop_model.verdict import VerdictThresholds
 
 from .closed_loop import CaseStudyTask
+from .config import parameter_file
 from .sweep_point import (CSV_FIELDS, FAILED_STATUSES, STATUSES, STEADY_SPAN, blank_row,
                           effort_limit, point_setup, run_point)
 
@@ -357,7 +358,7 @@ def run_sweep(grid: SweepGrid, out_dir: str | Path, *, params_file: str | Path |
     if not str(out_dir).strip():
         raise SweepError("--out is empty: name the output directory")
     out_dir = Path(out_dir)
-    params_file = Path(params_file or default_parameter_file())
+    params_file = Path(params_file or parameter_file())
     jobs = _default_jobs() if jobs is None else jobs
     params = _load_parameters(params_file)
     _validate_grid(grid, params.object.radius)

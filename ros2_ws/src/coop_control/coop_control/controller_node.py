@@ -43,17 +43,18 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
 from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
-from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
-                                   require_scalar)
+from coop_model import schema
+from coop_model.parameters import CaseStudyParameters, ParameterError
 from coop_model.rolling import RollingSamples
-from coop_model.ros_support import (SHARED_PARAMETERS, DiagnosticsMessage, ParameterSpec, Rejections,
-                                    Throttle, declare_parameters, guard_parameter_updates, run_node)
+from coop_ros import topics
+from coop_ros.diagnostics import DiagnosticsMessage, Throttle
+from coop_ros.parameters import Rejections, declare_parameters, guard_parameter_updates
+from coop_ros.runtime import run_node
 
 from .laws import ControlLaw, Measurement, Reference, UnknownLawError, make_law
 from .soft_start import SoftStart
@@ -61,7 +62,6 @@ from .soft_start import SoftStart
 __all__ = ["ControllerNode", "MAX_REFERENCE_POSITION", "MAX_REFERENCE_VELOCITY",
            "MAX_REFERENCE_ACCELERATION", "main"]
 
-MODES = ("lock_step", "real_time")
 #: joints per arm on the graph's topics (JOINT_NAMES)
 ARM_JOINTS = len(JOINT_NAMES) // 2
 #: Bounds of an accepted joint reference.  Positions: one turn either way [rad]; every
@@ -72,29 +72,6 @@ ARM_JOINTS = len(JOINT_NAMES) // 2
 MAX_REFERENCE_POSITION = 2.0 * math.pi
 MAX_REFERENCE_VELOCITY = 100.0
 MAX_REFERENCE_ACCELERATION = 1e4
-_MUTABLE_SHARED = ("gains.kp", "gains.kd", "gains.k_object", "gains.kf", "gains.ki",
-                   "gains.force_integral_limit", "gains.squeeze")
-
-CONTROLLER_PARAMETERS = (
-    ParameterSpec("control_law", "the control law: joint_space (10), object_space (14)-(15), "
-                  "or any law installed in the coop_control.laws entry-point group",
-                  "string", read_only=False),
-    ParameterSpec("mode", "lock_step: the simulator waits for each answer (wrench laws wait for "
-                  "the state's wrenches); real_time: the simulator steps on its own clock",
-                  "string", choices=MODES),
-    ParameterSpec("soft_start_threshold", "largest joint error [rad] taken without a soft start "
-                  "when the controller takes (back) control", read_only=False, minimum=0.0),
-    ParameterSpec("soft_start_time", "time over which a soft start's reference shift dies out [s]",
-                  read_only=False, minimum=1e-3, maximum=60.0),
-)
-
-
-def _shared_specs() -> tuple[ParameterSpec, ...]:
-    """The shared parameters, with the gains changeable at run time."""
-    return tuple(ParameterSpec(s.name, s.description, s.kind, read_only=s.name not in _MUTABLE_SHARED)
-                 for s in SHARED_PARAMETERS)
-
-
 def _stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
@@ -108,7 +85,7 @@ _NAMES_REASON = f"joint_states names are not {', '.join(JOINT_NAMES)} in this or
 
 
 class _State(NamedTuple):
-    """A received joint state (decoded from its CDR bytes: ~3 us instead of ~35 us)."""
+    """A received joint state (decoded from its CDR bytes, no message object)."""
 
     stamp_ns: int
     q: np.ndarray
@@ -160,10 +137,9 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_controller", **kwargs)
-        self._values = declare_parameters(self, _shared_specs() + CONTROLLER_PARAMETERS, "coop_controller")
-        self._mode = require_choice(self._values, "mode", MODES)
-        self._soft = SoftStart(require_scalar(self._values, "soft_start_time"),
-                               require_scalar(self._values, "soft_start_threshold", nonnegative=True))
+        self._values = declare_parameters(self, "coop_controller")
+        self._mode = self._values["mode"]
+        self._soft = SoftStart(self._values["soft_start_time"], self._values["soft_start_threshold"])
         #: our latest commands (a ring of rows): the simulator applies one of them when
         #: we are in control (in real time not always the newest)
         self._recent_commands = np.full((20, len(JOINT_NAMES)), np.nan)
@@ -171,7 +147,7 @@ class ControllerNode(Node):
         self._model: CooperativeModel | None = None
         self._law = self._build_law(self._values)
         self._rejected_parameters = guard_parameter_updates(
-            self, self._values, self._apply, on_refusal=self._on_parameter_refusal)
+            self, self._values, self._validate, self._adopt, on_refusal=self._on_parameter_refusal)
         self._rejected_references = Rejections()
         self._rejected_states = Rejections()
         self._last_rejection = ""      # the newest refusal of any kind, with its kind
@@ -186,13 +162,13 @@ class ControllerNode(Node):
         self._diagnostics = DiagnosticsMessage("coop_controller", "controller")
         self._codec = cdr.JointStateCodec(JOINT_NAMES)    # joint_states in, effort_commands out
 
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self._pub_effort = self.create_publisher(JointState, "effort_commands", reliable)
-        self._pub_error = self.create_publisher(Vector3Stamped, "controller/object_space_error", reliable)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
-        self.create_subscription(JointState, "joint_states", self._on_state, reliable, raw=True)
-        self.create_subscription(JointTrajectoryMsg, "joint_reference", self._on_reference, QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        reliable = topics.STREAM_QOS
+        self._pub_effort = self.create_publisher(JointState, topics.EFFORT_COMMANDS, reliable)
+        self._pub_error = self.create_publisher(Vector3Stamped, topics.OBJECT_SPACE_ERROR, reliable)
+        self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, reliable)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, reliable, raw=True)
+        self.create_subscription(JointTrajectoryMsg, topics.JOINT_REFERENCE, self._on_reference,
+                                 topics.REFERENCE_QOS)
         self._reliable = reliable
         self._wrench_subscriptions: list = []
         self._subscribe_wrenches(self._law)
@@ -232,13 +208,13 @@ class ControllerNode(Node):
 
     def _subscribe_wrenches(self, law: ControlLaw) -> None:
         """Wrist wrenches are only taken (and paid for) while a law uses them, as CDR
-        bytes (~2 us each instead of ~50 us to deserialize)."""
+        bytes (decoded far cheaper than rclpy deserializes them)."""
         if law.uses_tip_wrenches and not self._wrench_subscriptions:
             self._wrench_subscriptions = [
-                self.create_subscription(WrenchStamped, f"arm{j + 1}/tip_wrench",
+                self.create_subscription(WrenchStamped, name,
                                          lambda data, j=j: self._on_wrench(j, data), self._reliable,
                                          raw=True)
-                for j in (0, 1)]
+                for j, name in enumerate(topics.TIP_WRENCHES)]
         elif not law.uses_tip_wrenches and self._wrench_subscriptions:
             for subscription in self._wrench_subscriptions:
                 self.destroy_subscription(subscription)
@@ -248,11 +224,17 @@ class ControllerNode(Node):
         self._last_rejection = f"parameter change: {self._rejected_parameters.last}"
         self._publish_diagnostics(self._stamp())
 
-    def _apply(self, candidate: Mapping[str, Any]) -> None:
-        duration = require_scalar(candidate, "soft_start_time")
-        threshold = require_scalar(candidate, "soft_start_threshold", nonnegative=True)
-        law = self._build_law(candidate)
-        self._soft.duration, self._soft.threshold = duration, threshold
+    def _validate(self, candidate: Mapping[str, Any], changed: frozenset[str]) -> ControlLaw:
+        """The law for ``candidate``: a new one only when the law or its gains change
+        (a soft-start setting leaves the running law, and its state, alone)."""
+        schema.validate("coop_controller", candidate, complete=False)
+        if "control_law" in changed or any(name.startswith("gains.") for name in changed):
+            return self._build_law(candidate)
+        return self._law
+
+    def _adopt(self, law: ControlLaw, changed: frozenset[str]) -> None:
+        self._soft.duration = self._values["soft_start_time"]
+        self._soft.threshold = self._values["soft_start_threshold"]
         self._subscribe_wrenches(law)
         if law.name != self._law.name:
             self.law_switches += 1

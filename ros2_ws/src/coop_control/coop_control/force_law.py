@@ -78,7 +78,7 @@ from __future__ import annotations
 
 import numpy as np
 from coop_model.cooperative import CooperativeModel
-from coop_model.kinetostatics import object_pose_through_arm, reported_wrench, wrap_angle
+from coop_model.kinetostatics import internal_wrench, reported_wrench, rotate
 from coop_model.parameters import Gains, ParameterError
 
 from .laws import LawOutput, Measurement, ObjectSpaceLaw, Reference
@@ -155,13 +155,8 @@ class ObjectSpaceForceLaw(ObjectSpaceLaw):
         the centres seen through the two arms, section 4; the midpoint of the tips
         for this grasp) and the orientation, from the measured joints through the
         nominal model."""
-        tips = self.model.tip_poses(q)
-        points = self.model.grasp_points
-        angles = self.model.grasp_angles
-        seen = [object_pose_through_arm(tips[j], np.asarray(points[j], dtype=float),
-                                        float(angles[j])) for j in range(2)]
-        phi = seen[0][2] + 0.5 * wrap_angle(seen[1][2] - seen[0][2])
-        return tips, 0.5 * (seen[0][:2] + seen[1][:2]), float(phi)
+        x_a = self.model.absolute_object_pose(q)
+        return self.model.tip_poses(q), x_a[:2], float(x_a[2])
 
     @staticmethod
     def measured_internal_wrench(tips: np.ndarray, centre: np.ndarray, tip_wrenches):
@@ -173,8 +168,8 @@ class ObjectSpaceForceLaw(ObjectSpaceLaw):
         lam = np.asarray(tip_wrenches, dtype=float)
         if lam.shape != (2, 3) or not np.all(np.isfinite(lam)):
             return None
-        h = [reported_wrench(lam[j].copy(), tips[j][:2] - centre) for j in range(2)]
-        return 0.5 * (h[0] - h[1])
+        return internal_wrench(*(reported_wrench(lam[j].copy(), tips[j][:2] - centre)
+                                 for j in range(2)))
 
     def internal_torque(self, q: np.ndarray, tips: np.ndarray, centre: np.ndarray,
                         command: np.ndarray) -> np.ndarray:
@@ -191,12 +186,10 @@ class ObjectSpaceForceLaw(ObjectSpaceLaw):
     def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
         q = np.asarray(measurement.q, dtype=float)
         jac, grav = self.jacobian_gravity(q)
-        r = self._wpinv_t @ (jac @ (np.asarray(reference.q, dtype=float) - q))     # (14)
+        r = self.object_space_error(jac, q, reference.q)                            # (14)
         tips, centre, phi = self.estimate_object(q)
         h_i = self.measured_internal_wrench(tips, centre, measurement.tip_wrenches)
-        c, s = np.cos(phi), np.sin(phi)
-        sq = self.squeeze
-        desired = np.array([c * sq[0] - s * sq[1], s * sq[0] + c * sq[1], sq[2]])
+        desired = np.append(rotate(phi, self.squeeze[:2]), self.squeeze[2])   # object to world axes
         if h_i is None:
             self.force_measured = False
             self.internal_wrench = np.full(3, np.nan)
@@ -213,7 +206,7 @@ class ObjectSpaceForceLaw(ObjectSpaceLaw):
         # mid-period configuration so that it stays workless to second order in dt
         q_mid = q + (0.5 * self.control_period) * np.asarray(measurement.qd, dtype=float)
         tips_mid, centre_mid, _ = self.estimate_object(q_mid)
-        torque = (jac.T @ (self._wpinv_k @ r)
+        torque = (self.stiffness_torque(jac, r)
                   + self.internal_torque(q_mid, tips_mid, centre_mid, command)
                   + self.common_terms(np.asarray(measurement.qd, dtype=float),
                                       np.asarray(reference.qd, dtype=float), jac, grav))

@@ -43,10 +43,9 @@ from typing import ClassVar, Mapping
 
 import numpy as np
 from coop_model.cooperative import CooperativeModel
-from coop_model.kinetostatics import grasp_matrix_pinv, reported_jacobian
+from coop_model.kernels import jacobian_gravity
+from coop_model.kinetostatics import grasp_matrix_pinv
 from coop_model.parameters import Gains, ParameterError
-from coop_model.planar_arm import arm_dynamics, forward_kinematics, tip_jacobian
-from numba import njit
 
 __all__ = [
     "Measurement",
@@ -130,23 +129,6 @@ def validate_diagonal_gain(name: str, value, size: int) -> np.ndarray:
     return array
 
 
-@njit(cache=True)
-def _jacobian_gravity(bases, lengths, com, mass, gravity, points, angles, q):
-    """J(q) of (8) (blockdiag(J_1^o, J_2^o)) and the stacked g(q) of (9) of two
-    3-link arms, in one compiled call (the same kernels as CooperativeModel)."""
-    jac = np.zeros((6, 6))
-    grav = np.empty(6)
-    zeros = np.zeros(3)
-    for j in range(2):
-        qj = q[3 * j: 3 * j + 3]
-        tip = forward_kinematics(bases[j], lengths[j], qj)
-        jac[3 * j: 3 * j + 3, 3 * j: 3 * j + 3] = reported_jacobian(
-            tip_jacobian(lengths[j], qj), tip, points[j], angles[j])
-        grav[3 * j: 3 * j + 3] = arm_dynamics(lengths[j], com[j], mass[j], zeros, gravity,
-                                              qj, zeros)[2]
-    return jac, grav
-
-
 class ControlLaw(ABC):
     """A joint-torque control law of the two-arm system.
 
@@ -185,20 +167,11 @@ class ControlLaw(ABC):
         #: W^+ g_o of (3): half the object weight reported to each arm (constant).
         self._wpinv = grasp_matrix_pinv()
         self._wpinv_go = self._wpinv @ model.object_gravity()
-        arms = model.arms
-        self._compiled = (model.n_joints == 6 and arms[0].dof == 3)
-        if self._compiled:
-            self._arrays = (np.array([a.base for a in arms]), np.array([a.lengths for a in arms]),
-                            np.array([a.com for a in arms]), np.array([a.mass for a in arms]),
-                            float(model.gravity), np.array(model.grasp_points, dtype=float),
-                            np.array(model.grasp_angles, dtype=float))
+        self._arrays = model.kernel_arrays()
 
     def jacobian_gravity(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """J(q) of (8) and g(q) of (9) of the law's model (one compiled call for the
-        two 3-link arms of the case study; the model's methods otherwise)."""
-        if self._compiled:
-            return _jacobian_gravity(*self._arrays[:5], *self._arrays[5:], q)
-        return self.model.jacobian(q), self.model.arm_gravity(q)
+        """J(q) of (8) and g(q) of (9) of the law's model, in one compiled call."""
+        return jacobian_gravity(self._arrays, np.asarray(q, dtype=float))
 
     def common_terms(self, qd: np.ndarray, qd_d: np.ndarray, jac: np.ndarray,
                      grav: np.ndarray) -> np.ndarray:
@@ -259,11 +232,19 @@ class ObjectSpaceLaw(ControlLaw):
         self._wpinv_k = self._wpinv * self.k_object[None, :]
         self._wpinv_t = self._wpinv.T.copy()
 
+    def object_space_error(self, jac: np.ndarray, q: np.ndarray, q_d) -> np.ndarray:
+        """r = W^+T J(q) (q_d - q) of (14), given J(q) of (8)."""
+        return self._wpinv_t @ (jac @ (np.asarray(q_d, dtype=float) - q))
+
+    def stiffness_torque(self, jac: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """J^T(q) W^+ K r, the stiffness term of (15)."""
+        return jac.T @ (self._wpinv_k @ r)
+
     def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
         q = np.asarray(measurement.q, dtype=float)
         jac, grav = self.jacobian_gravity(q)
-        r = self._wpinv_t @ (jac @ (np.asarray(reference.q, dtype=float) - q))     # (14)
-        torque = (jac.T @ (self._wpinv_k @ r)
+        r = self.object_space_error(jac, q, reference.q)                            # (14)
+        torque = (self.stiffness_torque(jac, r)
                   + self.common_terms(np.asarray(measurement.qd, dtype=float),
                                       np.asarray(reference.qd, dtype=float), jac, grav))  # (15)
         return LawOutput(torque, r)

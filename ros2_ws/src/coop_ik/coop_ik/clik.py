@@ -22,7 +22,7 @@ differentiating A qd = b gives
 
     A qdd = [xdd_a,d; 0] + K_clik ([xd_a,d; 0] - A qd) - [W^+T; V^T] Jdot qd
 
-with Jdot qd from :meth:`CooperativeModel.jacobian_dot_qd`.
+with Jdot qd from :func:`coop_model.kernels.jacobian_dot_qd`.
 
 Before anything is integrated, the planned object path is checked analytically:
 every grasp point must be within reach of its arm, and each arm must stay away
@@ -37,11 +37,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from coop_model.angles import wrap_angle
 from coop_model.cooperative import CooperativeModel
-from coop_model.kinetostatics import object_pose_through_arm, reported_jacobian, wrap_angle
-from coop_model.planar_arm import forward_kinematics, tip_jacobian, tip_jdot_qd
-from numba import njit
+from coop_model.kernels import jacobian_dot_qd, object_poses_jacobian
+from coop_model.kinetostatics import absolute_relative
 from coop_model.trajectory import QuinticSegment
+from numba import njit
 
 __all__ = [
     "IkError",
@@ -49,7 +50,6 @@ __all__ = [
     "ClikPlanner",
     "SINGULARITY_THRESHOLD",
     "RK4_STABILITY_LIMIT",
-    "absolute_relative",
 ]
 
 #: |sin q_2| below which an arm counts as singular (see the module docstring).
@@ -80,33 +80,30 @@ class JointTrajectory:
         return int(self.t.size)
 
 
-# -- compiled kernels: the CLIK law over flat arrays (two 3-link arms) ------------------
+# -- compiled kernels: the CLIK law over the model's KernelArrays (two 3-link arms) ------
 
 @njit(cache=True)
-def _task_terms(bases, lengths, points, angles, q):
+def _task_rows(m):
+    """[W^+T; V^T] m for the six rows of m (a vector or a matrix): the absolute and
+    relative parts of a stacked reported quantity."""
+    out = np.empty_like(m)
+    out[:3] = 0.5 * (m[:3] + m[3:])
+    out[3:] = m[:3] - m[3:]
+    return out
+
+
+@njit(cache=True)
+def _task_terms(arrays, q):
     """x_a, x_r (angles wrapped) and A = [W^+T J; V^T J] at q."""
-    xo = np.empty((2, 3))
-    jac = np.zeros((6, 6))
-    for j in range(2):
-        qj = q[3 * j: 3 * j + 3]
-        tip = forward_kinematics(bases[j], lengths[j], qj)
-        xo[j] = object_pose_through_arm(tip, points[j], angles[j])
-        jac[3 * j: 3 * j + 3, 3 * j: 3 * j + 3] = reported_jacobian(
-            tip_jacobian(lengths[j], qj), tip, points[j], angles[j])
-    x_r = xo[0] - xo[1]
-    x_r[2] = wrap_angle(x_r[2])
-    x_a = xo[1] + 0.5 * x_r
-    x_a[2] = wrap_angle(x_a[2])
-    a = np.empty((6, 6))
-    a[:3] = 0.5 * (jac[:3] + jac[3:])
-    a[3:] = jac[:3] - jac[3:]
-    return x_a, x_r, a
+    poses, jac = object_poses_jacobian(arrays, q)
+    x_a, x_r = absolute_relative(poses)
+    return x_a, x_r, _task_rows(jac)
 
 
 @njit(cache=True)
-def _clik_velocity(bases, lengths, points, angles, q, x_d, xd_d, k_clik):
+def _clik_velocity(arrays, q, x_d, xd_d, k_clik):
     """qd = A^-1 ([xd_a,d; 0] + K_clik [e_a; e_r]), and A."""
-    x_a, x_r, a = _task_terms(bases, lengths, points, angles, q)
+    x_a, x_r, a = _task_terms(arrays, q)
     b = np.empty(6)
     b[:3] = xd_d + k_clik * (x_d - x_a)
     b[2] = xd_d[2] + k_clik * wrap_angle(x_d[2] - x_a[2])
@@ -115,27 +112,7 @@ def _clik_velocity(bases, lengths, points, angles, q, x_d, xd_d, k_clik):
 
 
 @njit(cache=True)
-def _task_jdot_qd(bases, lengths, points, angles, q, qd):
-    """[W^+T; V^T] Jdot qd (as CooperativeModel.jacobian_dot_qd, mapped)."""
-    v = np.empty(6)
-    for j in range(2):
-        qj = q[3 * j: 3 * j + 3]
-        qdj = qd[3 * j: 3 * j + 3]
-        tip = forward_kinematics(bases[j], lengths[j], qj)
-        offset = object_pose_through_arm(tip, points[j], angles[j])[:2] - tip[:2]
-        omega = qdj[0] + qdj[1] + qdj[2]
-        acc = tip_jdot_qd(lengths[j], qj, qdj)
-        acc[0] -= omega * omega * offset[0]
-        acc[1] -= omega * omega * offset[1]
-        v[3 * j: 3 * j + 3] = acc
-    out = np.empty(6)
-    out[:3] = 0.5 * (v[:3] + v[3:])
-    out[3:] = v[:3] - v[3:]
-    return out
-
-
-@njit(cache=True)
-def _integrate(bases, lengths, points, angles, q0, x_d, xd_d, xdd_d, k_clik, dt, threshold):
+def _integrate(arrays, q0, x_d, xd_d, xdd_d, k_clik, dt, threshold):
     """RK4 of the CLIK law; x_d, xd_d at t_k and t_k + dt/2 (2n - 1 rows), xdd_d at
     t_k (n rows).  Returns q, qd, qdd (n, 6) and the first sample index at which an
     arm is singular (-1 if none)."""
@@ -149,33 +126,20 @@ def _integrate(bases, lengths, points, angles, q0, x_d, xd_d, xdd_d, k_clik, dt,
             q_out[k] = q
             return q_out, qd_out, qdd_out, k
         i = 2 * k
-        qd, a = _clik_velocity(bases, lengths, points, angles, q, x_d[i], xd_d[i], k_clik)
+        qd, a = _clik_velocity(arrays, q, x_d[i], xd_d[i], k_clik)
         # d/dt (A qd = b): A qdd = [xdd_d; 0] + K ([xd_d; 0] - A qd) - [W^+T; V^T] Jdot qd
-        rhs = -k_clik * (a @ qd) - _task_jdot_qd(bases, lengths, points, angles, q, qd)
+        rhs = -k_clik * (a @ qd) - _task_rows(jacobian_dot_qd(arrays, q, qd))
         rhs[:3] += xdd_d[k] + k_clik * xd_d[i]
         q_out[k] = q
         qd_out[k] = qd
         qdd_out[k] = np.linalg.solve(a, rhs)
         if k + 1 == n:
             break
-        k2 = _clik_velocity(bases, lengths, points, angles, q + 0.5 * dt * qd,
-                            x_d[i + 1], xd_d[i + 1], k_clik)[0]
-        k3 = _clik_velocity(bases, lengths, points, angles, q + 0.5 * dt * k2,
-                            x_d[i + 1], xd_d[i + 1], k_clik)[0]
-        k4 = _clik_velocity(bases, lengths, points, angles, q + dt * k3,
-                            x_d[i + 2], xd_d[i + 2], k_clik)[0]
+        k2 = _clik_velocity(arrays, q + 0.5 * dt * qd, x_d[i + 1], xd_d[i + 1], k_clik)[0]
+        k3 = _clik_velocity(arrays, q + 0.5 * dt * k2, x_d[i + 1], xd_d[i + 1], k_clik)[0]
+        k4 = _clik_velocity(arrays, q + dt * k3, x_d[i + 2], xd_d[i + 2], k_clik)[0]
         q = q + (dt / 6.0) * (qd + 2.0 * k2 + 2.0 * k3 + k4)
     return q_out, qd_out, qdd_out, -1
-
-
-def absolute_relative(model: CooperativeModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(x_a, x_r) of ``q``: absolute and relative object pose (angles wrapped)."""
-    xo = model.object_poses(q)
-    x_r = xo[0] - xo[1]
-    x_r[2] = wrap_angle(x_r[2])
-    x_a = xo[1] + 0.5 * x_r
-    x_a[2] = wrap_angle(x_a[2])
-    return x_a, x_r
 
 
 class ClikPlanner:
@@ -197,16 +161,14 @@ class ClikPlanner:
         self.dt = float(dt)
         self.k_clik = float(k_clik)
         self.singularity_threshold = float(singularity_threshold)
-        # flat arrays for the compiled kernels below
-        self._bases = np.array([arm.base for arm in model.arms])
-        self._lengths = np.array([arm.lengths for arm in model.arms])
-        self._points = np.array(model.grasp_points, dtype=float)
-        self._angles = np.array(model.grasp_angles, dtype=float)
+        self._arrays = model.kernel_arrays()
 
     # -- checks ---------------------------------------------------------------------
 
-    def _elbow_sin(self, q: np.ndarray) -> tuple[float, float]:
-        return float(np.sin(q[1])), float(np.sin(q[4]))
+    def _singular(self, arm: int, t: float, sin_q2: float) -> IkError:
+        return IkError(f"arm {arm}: the inverse kinematics reaches a singular configuration "
+                       f"at t = {t:.4f} s: |sin q2| = {abs(sin_q2):.3g} "
+                       f"< {self.singularity_threshold:g}")
 
     @np.errstate(over="ignore", invalid="ignore")
     def check_path(self, segment: QuinticSegment, samples: int = 2001) -> None:
@@ -222,23 +184,16 @@ class ClikPlanner:
         poses = segment.start[None, :] + s * (segment.goal - segment.start)[None, :]
         for j, (arm, point, alpha) in enumerate(zip(model.arms, model.grasp_points,
                                                     model.grasp_angles), start=1):
-            l1, l2, l3 = arm.lengths
             c, sn = np.cos(poses[:, 2]), np.sin(poses[:, 2])
             tip_x = poses[:, 0] + c * point[0] - sn * point[1]
             tip_y = poses[:, 1] + sn * point[0] + c * point[1]
-            theta = poses[:, 2] + alpha
-            wx = tip_x - l3 * np.cos(theta) - arm.base[0]
-            wy = tip_y - l3 * np.sin(theta) - arm.base[1]
-            cos_q2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+            wx, wy, cos_q2 = arm.wrist(tip_x, tip_y, poses[:, 2] + alpha)
             bad = np.flatnonzero(~(np.abs(cos_q2) <= 1.0))      # NaN included
             if bad.size:
                 k = bad[0]
-                dist = float(np.hypot(wx[k], wy[k]))
-                raise IkError(
-                    f"arm {j}: the object pose {np.round(poses[k], 6).tolist()} at "
-                    f"{100 * s[k, 0]:.1f}% of the path is out of reach: the wrist would be "
-                    f"{dist:.6g} m from the base, reachable range is "
-                    f"[{abs(l1 - l2):.6g}, {l1 + l2:.6g}] m")
+                raise IkError(f"arm {j}: " + arm.out_of_reach(
+                    f"the object pose {np.round(poses[k], 6).tolist()} at "
+                    f"{100 * s[k, 0]:.1f}% of the path", wx[k], wy[k]))
             sin_q2 = np.sqrt(np.clip(1.0 - cos_q2 * cos_q2, 0.0, None))
             near = np.flatnonzero(sin_q2 < self.singularity_threshold)
             if near.size:
@@ -250,11 +205,10 @@ class ClikPlanner:
                     f"(elbow {'straight' if cos_q2[k] > 0 else 'folded'})")
 
     def _check_state(self, q: np.ndarray, t: float) -> None:
-        for j, value in enumerate(self._elbow_sin(q), start=1):
+        for j in (1, 2):
+            value = float(np.sin(q[3 * j - 2]))
             if abs(value) < self.singularity_threshold:
-                raise IkError(f"arm {j}: the inverse kinematics reaches a singular "
-                              f"configuration at t = {t:.4f} s: |sin q2| = {abs(value):.3g} "
-                              f"< {self.singularity_threshold:g}")
+                raise self._singular(j, t, value)
 
     def plan(self, q_start: np.ndarray, goal_pose: np.ndarray, duration: float, *,
              t0: float = 0.0, hold: float = 0.0,
@@ -279,7 +233,7 @@ class ClikPlanner:
         if not (np.isfinite(hold) and hold >= 0.0):
             raise ValueError(f"hold must be non-negative and finite, got {hold!r}")
         if start_pose is None:
-            start_pose = absolute_relative(self.model, q_start)[0]
+            start_pose = self.model.absolute_object_pose(q_start)
         segment = QuinticSegment(start_pose, goal_pose, duration, t0)
         self._check_state(q_start, t0)
         self.check_path(segment)
@@ -294,14 +248,10 @@ class ClikPlanner:
         xd_d = np.array([s_[1] for s_ in samples])
         xdd_d = np.array([s_[2] for s_ in samples[::2]])
         q_out, qd_out, qdd_out, failed = _integrate(
-            self._bases, self._lengths, self._points, self._angles, q_start, x_d, xd_d,
-            xdd_d, self.k_clik, dt, self.singularity_threshold)
+            self._arrays, q_start, x_d, xd_d, xdd_d, self.k_clik, dt, self.singularity_threshold)
         if failed >= 0:
-            arm = 1 if abs(np.sin(q_out[failed, 1])) < self.singularity_threshold else 2
-            value = abs(np.sin(q_out[failed, 3 * arm - 2]))
-            raise IkError(f"arm {arm}: the inverse kinematics reaches a singular "
-                          f"configuration at t = {t[failed]:.4f} s: |sin q2| = {value:.3g} "
-                          f"< {self.singularity_threshold:g}")
+            self._check_state(q_out[failed], float(t[failed]))
+            raise self._singular(2, float(t[failed]), float(np.sin(q_out[failed, 4])))
         x_out = x_d[::2].copy()
         for arr in (t, q_out, qd_out, qdd_out, x_out):
             arr.setflags(write=False)

@@ -1,7 +1,7 @@
 """``coop_ik``: the inverse-kinematics node, a thin wrapper of :class:`ClikPlanner`.
 
 On start it plans the parameter file's task (from the nominal initial configuration
-to ``goal_pose`` over ``duration`` s, starting ``start_delay`` s after its clock's
+to ``goal_pose`` over ``motion_duration`` s, starting ``start_delay`` s after its clock's
 now: t = 0 in lock-step before the simulator runs) and publishes it on
 ``joint_reference``.  A pose on ``object/goal`` re-plans from the end of the current
 reference, starting at the later of the goal's stamp and the current plan's end.
@@ -31,40 +31,25 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
-from coop_model.parameters import CaseStudyParameters, ParameterError, require_scalar, require_vector
-from coop_model.ros_support import (SHARED_PARAMETERS, DiagnosticsMessage, ParameterSpec, Rejections,
-                                    declare_parameters, guard_parameter_updates, run_node)
+from coop_model import schema
+from coop_model.parameters import CaseStudyParameters, ParameterError
+from coop_ros import topics
+from coop_ros.diagnostics import DiagnosticsMessage
+from coop_ros.parameters import Rejections, declare_parameters, guard_parameter_updates
+from coop_ros.runtime import run_node
 
 from .clik import ClikPlanner, IkError, JointTrajectory
 
-__all__ = ["IkNode", "REFERENCE_QOS", "trajectory_to_msg", "splice", "main"]
+__all__ = ["IkNode", "trajectory_to_msg", "splice", "main"]
 
 #: a goal may start at most this long [s] after the current reference ends (or now)
 MAX_GOAL_LEAD = 60.0
 #: joints per arm on the graph's topics (JOINT_NAMES)
 ARM_JOINTS = len(JOINT_NAMES) // 2
-#: QoS of ``joint_reference`` (architecture.md): a late subscriber gets the plan.
-REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-IK_PARAMETERS = (
-    ParameterSpec("k_clik", "CLIK gain K_clik of section 4 [1/s]", read_only=False,
-                  minimum=1e-3, maximum=1e5),
-    ParameterSpec("goal_pose", "object goal (x, y, phi) of the task planned at start "
-                  "[m, m, rad]", "double_array"),
-    ParameterSpec("duration", "duration of a planned motion (fifth-order timing) [s]",
-                  read_only=False, minimum=1e-3, maximum=3600.0),
-    ParameterSpec("hold", "seconds the CLIK keeps tracking the goal after each motion "
-                  "(the reference's tail)", read_only=False, minimum=0.0, maximum=3600.0),
-    ParameterSpec("start_delay", "delay from start-up to the motion's start [s]",
-                  minimum=0.0, maximum=3600.0),
-)
-
 
 def trajectory_to_msg(plan: JointTrajectory, period: float) -> JointTrajectoryMsg:
     """The plan as one JointTrajectory message: stamp = the first sample's time, point k
@@ -120,7 +105,7 @@ class IkNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_ik", **kwargs)
-        self._values = declare_parameters(self, SHARED_PARAMETERS + IK_PARAMETERS, "coop_ik")
+        self._values = declare_parameters(self, "coop_ik")
         self._shared = CaseStudyParameters.from_parameters(self._values)
         if self._shared.arm.link_lengths.size != ARM_JOINTS:
             raise ParameterError(f"parameter 'arm.link_lengths' must have {ARM_JOINTS} values, one per "
@@ -129,29 +114,28 @@ class IkNode(Node):
         self._model = CooperativeModel.from_parameters(self._shared)
         self._planner = self._make_planner(self._values)
         self._rejected_parameters = guard_parameter_updates(
-            self, self._values, self._apply, on_refusal=self._on_parameter_refusal)
+            self, self._values, self._validate, self._adopt, on_refusal=self._on_parameter_refusal)
         self._rejected_goals = Rejections()
         self._last_rejection = ""      # the newest refusal, with its kind
         self._published = 0
         self._diagnostics = DiagnosticsMessage("coop_ik", "inverse kinematics")
-        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", QoSProfile(
-            depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self._publisher = self.create_publisher(JointTrajectoryMsg, "joint_reference", REFERENCE_QOS)
-        self.create_subscription(PoseStamped, "object/goal", self._on_goal, 10)
+        self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.STREAM_QOS)
+        self._publisher = self.create_publisher(JointTrajectoryMsg, topics.JOINT_REFERENCE,
+                                                topics.REFERENCE_QOS)
+        self.create_subscription(PoseStamped, topics.OBJECT_GOAL, self._on_goal, 10)
         start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
         self.plan: JointTrajectory | None = None
         try:
             self._publish(self._planner.plan(self._shared.initial_joint_positions,
-                                             require_vector(self._values, "goal_pose", 3),
-                                             self._values["duration"], t0=start,
-                                             hold=self._values["hold"],
+                                             np.array(self._values["goal_pose"]),
+                                             self._values["motion_duration"], t0=start,
+                                             hold=self._values["motion_hold"],
                                              start_pose=self._shared.initial_object_pose))
         except IkError as exc:
             raise ValueError(f"parameter 'goal_pose': {exc}") from None
 
     def _make_planner(self, values: Mapping[str, Any]) -> ClikPlanner:
-        require_scalar(values, "duration")
-        k_clik = require_scalar(values, "k_clik")
+        k_clik = schema.validate("coop_ik", values, complete=False)["k_clik"]
         try:
             return ClikPlanner(self._model, self._shared.control_period, k_clik)
         except ValueError as exc:
@@ -161,8 +145,13 @@ class IkNode(Node):
         self._last_rejection = f"parameter change: {self._rejected_parameters.last}"
         self._publish_diagnostics()
 
-    def _apply(self, candidate: Mapping[str, Any]) -> None:
-        self._planner = self._make_planner(candidate)
+    def _validate(self, candidate: Mapping[str, Any], changed: frozenset[str]) -> ClikPlanner:
+        """A new planner when ``k_clik`` changes; the motion settings are read at each goal."""
+        schema.validate("coop_ik", candidate, complete=False)
+        return self._make_planner(candidate) if "k_clik" in changed else self._planner
+
+    def _adopt(self, planner: ClikPlanner, changed: frozenset[str]) -> None:
+        self._planner = planner
 
     @property
     def rejected_goals(self) -> int:
@@ -212,8 +201,9 @@ class IkNode(Node):
             start = max(stamp, earliest)
             start = float(self.plan.t[-1]) + self._shared.control_period * math.ceil(
                 (start - float(self.plan.t[-1])) / self._shared.control_period - 1e-9)
-            plan = self._planner.plan(self.plan.q[-1], goal, self._values["duration"], t0=start,
-                                      hold=self._values["hold"], start_pose=self.plan.object_pose[-1])
+            plan = self._planner.plan(self.plan.q[-1], goal, self._values["motion_duration"], t0=start,
+                                      hold=self._values["motion_hold"],
+                                      start_pose=self.plan.object_pose[-1])
             spliced = splice(self.plan, plan, self.get_clock().now().nanoseconds * 1e-9)
         except (IkError, ValueError) as exc:
             self._rejected_goals.add(str(exc))

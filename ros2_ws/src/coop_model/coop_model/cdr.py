@@ -1,14 +1,14 @@
 """Fast decoders for the CDR (XCDR1, plain) messages the bag analysis and the
 nodes read, and a fast codec for the JointState messages the nodes exchange at 1 kHz
-(ROS-free: struct and numpy only).
+(ROS-free: struct, numpy and numba only).
 
-Each decoder returns plain numbers (no message objects): a few us per message
-instead of rclpy's or rosbags' generic deserialisers (~35 us for a JointState);
-:class:`JointStateCodec` writes the bytes rclpy's ``publish`` takes as they are
-(~7 us instead of ~20 us to fill a message and serialise it) and reads its own
-layout by comparing bytes.  Alignment is relative to the end of the
-4-byte encapsulation header; byte order comes from that header.  Every decoder is
-cross-checked against rclpy's ``deserialize_message`` in the tests.
+Each decoder returns plain numbers (no message objects), faster than rclpy's or
+rosbags' generic deserialisers (bench/results.json); :class:`JointStateCodec`
+writes the bytes rclpy's ``publish`` takes as they are (no message to fill and
+serialise) and reads its own layout by comparing bytes.  Alignment
+(:func:`align`) is relative to the end of the 4-byte encapsulation header; byte
+order comes from that header.  Every decoder is cross-checked against rclpy's
+``deserialize_message`` in the tests.
 """
 from __future__ import annotations
 
@@ -16,9 +16,10 @@ import struct
 from typing import Sequence
 
 import numpy as np
+from numba import njit
 
-__all__ = ["stamp_ns", "pose_stamped", "wrench_stamped", "joint_state", "joint_trajectory",
-           "JointStateCodec"]
+__all__ = ["align", "stamp_ns", "pose_stamped", "wrench_stamped", "joint_state",
+           "joint_trajectory", "JointStateCodec"]
 
 _ORDER = {0: ">", 1: "<", 2: ">", 3: "<"}
 _LE = {"I": struct.Struct("<I"), "iI": struct.Struct("<iI"), "7d": struct.Struct("<7d"),
@@ -32,24 +33,33 @@ def _structs(data: bytes) -> dict[str, struct.Struct]:
     return {k: struct.Struct(">" + k) for k in _LE}
 
 
-def _align(pos: int, size: int) -> int:
-    """Next offset aligned to ``size`` (offsets count from byte 4)."""
-    rel = pos - 4
-    return pos + (-rel % size)
+@njit(cache=True)
+def align(pos: int, size: int) -> int:
+    """The first offset at or after ``pos`` aligned to ``size``, offsets counting
+    from the end of the encapsulation header (byte 4); numba-compiled, for the
+    scanners of serialized bytes (coop_sim.command_gate)."""
+    return pos + (-(pos - 4)) % size
+
+
+#: :func:`align` as plain Python, for the decoders here (no dispatch per call).
+_align = align.py_func
+
+
+def _time_ns(s: dict[str, struct.Struct], data: bytes, pos: int) -> int:
+    """A builtin_interfaces Time or Duration (sec, nanosec) at ``pos``, in ns."""
+    sec, nanosec = s["iI"].unpack_from(data, pos)
+    return sec * 1_000_000_000 + nanosec
 
 
 def _header(data: bytes, s: dict[str, struct.Struct]) -> tuple[int, int]:
     """(stamp ns, offset after header) of a std_msgs/Header at the message start."""
-    sec, nanosec = s["iI"].unpack_from(data, 4)
     (length,) = s["I"].unpack_from(data, 12)
-    return sec * 1_000_000_000 + nanosec, 16 + length
+    return _time_ns(s, data, 4), 16 + length
 
 
 def stamp_ns(data: bytes) -> int:
     """header.stamp in ns of any message that starts with a std_msgs/Header."""
-    s = _structs(data)
-    sec, nanosec = s["iI"].unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
+    return _time_ns(_structs(data), data, 4)
 
 
 def pose_stamped(data: bytes) -> tuple[int, tuple[float, ...]]:
@@ -104,9 +114,9 @@ class _Cursor:
 
     def duration_ns(self) -> int:
         self.pos = _align(self.pos, 4)
-        sec, nanosec = self.s["iI"].unpack_from(self.data, self.pos)
+        value = _time_ns(self.s, self.data, self.pos)
         self.pos += 8
-        return sec * 1_000_000_000 + nanosec
+        return value
 
 
 def joint_state(data: bytes) -> tuple[int, list[str], np.ndarray, np.ndarray, np.ndarray]:
@@ -153,8 +163,8 @@ class JointStateCodec:
     The header's frame and the names are encoded once.  :meth:`encode` writes the
     stamp and the three arrays (each empty or of any length); :meth:`decode` reads a
     message with the same frame and names by comparing that block of bytes, padding
-    masked out (~5 us; rclpy's serializer leaves padding bytes uninitialised), and any
-    other message with :func:`joint_state`.
+    masked out (rclpy's serializer leaves padding bytes uninitialised), and any other
+    message with :func:`joint_state`.
     """
 
     def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
@@ -187,7 +197,7 @@ class JointStateCodec:
     @staticmethod
     def _pad(out: bytearray, size: int, padding: set[int] | None = None) -> None:
         """Zero bytes up to the next multiple of ``size``; their offsets go to ``padding``."""
-        pad = -(len(out) - 4) % size
+        pad = _align(len(out), size) - len(out)
         if padding is not None:
             padding.update(range(len(out), len(out) + pad))
         out.extend(bytes(pad))
@@ -221,7 +231,6 @@ class JointStateCodec:
         end = len(self._prefix)
         if data[1] != 1 or int.from_bytes(data[12:end], "little") & self._mask != self._fixed:
             return joint_state(data)
-        sec, nanosec = _LE["iI"].unpack_from(data, 4)
         cur = _Cursor(data, end)
-        return (sec * 1_000_000_000 + nanosec, self._name_list, cur.doubles(), cur.doubles(),
+        return (_time_ns(_LE, data, 4), self._name_list, cur.doubles(), cur.doubles(),
                 cur.doubles())

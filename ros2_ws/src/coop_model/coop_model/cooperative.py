@@ -5,11 +5,13 @@ radius) all share.  Stacked vectors follow the paper: q = [q_1; q_2] (8)-(9).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
-from .kinetostatics import (grasp_matrix_pinv, object_pose_through_arm, reported_jacobian,
-                            rotation)
+from . import kernels
+from .kernels import KernelArrays
+from .kinetostatics import absolute_relative, grasp_matrix_pinv, rotate
 from .parameters import CaseStudyParameters
 from .planar_arm import PlanarArm
 
@@ -81,50 +83,65 @@ class CooperativeModel:
         """g_o = (0, m_o g0, 0) of (1)."""
         return np.array([0.0, self.object_mass * self.gravity, 0.0])
 
+    def kernel_arrays(self) -> KernelArrays:
+        """The model as a fresh :class:`~coop_model.kernels.KernelArrays`, the one
+        packing every compiled kernel takes (both arms must have n joints)."""
+        arms = self.arms
+        if arms[0].dof != arms[1].dof:
+            raise ValueError("the compiled kernels take two arms with the same number of joints")
+        return KernelArrays(
+            bases=np.array([a.base for a in arms]),
+            lengths=np.array([a.lengths for a in arms]),
+            com=np.array([a.com for a in arms]),
+            mass=np.array([a.mass for a in arms]),
+            inertia=np.array([a.inertia for a in arms]),
+            grasp_points=np.array(self.grasp_points, dtype=float),
+            grasp_angles=np.array(self.grasp_angles, dtype=float),
+            object_mass=float(self.object_mass),
+            object_inertia=float(self.object_inertia),
+            gravity=float(self.gravity),
+        )
+
+    @cached_property
+    def _arrays(self) -> KernelArrays:
+        return self.kernel_arrays()
+
     def tip_poses(self, q: np.ndarray) -> np.ndarray:
         """Tip pose (x, y, theta_3) of each arm, shape (2, 3)."""
         return np.vstack([arm.forward_kinematics(qj) for arm, qj in zip(self.arms, self.split(q))])
 
     def object_poses(self, q: np.ndarray) -> np.ndarray:
         """Object pose x_oj seen through each arm's kinematics, shape (2, 3)."""
-        return np.vstack([
-            object_pose_through_arm(arm.forward_kinematics(qj), d, a)
-            for arm, qj, d, a in zip(self.arms, self.split(q), self.grasp_points, self.grasp_angles)
-        ])
+        return kernels.object_poses_jacobian(self._arrays, np.asarray(q, dtype=float))[0]
+
+    def absolute_relative(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_a, x_r) of section 4 at ``q``: the absolute pose (the object pose, yaw
+        averaged on the circle) and the relative pose (zero for a rigid grasp)."""
+        return absolute_relative(self.object_poses(q))
+
+    def absolute_object_pose(self, q: np.ndarray) -> np.ndarray:
+        """x_a of section 4 at ``q``: the object pose from the joints, the mean of the
+        poses seen through the two arms (yaw averaged on the circle)."""
+        return self.absolute_relative(q)[0]
 
     def arm_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Reported Jacobians (J_1^o, J_2^o) of (8)."""
-        return tuple(
-            reported_jacobian(arm.jacobian(qj), arm.forward_kinematics(qj), d, a)
-            for arm, qj, d, a in zip(self.arms, self.split(q), self.grasp_points, self.grasp_angles))
+        jac = self.jacobian(q)
+        n1 = self.arms[0].dof
+        return jac[:3, :n1].copy(), jac[3:, n1:].copy()
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """J(q) = blockdiag(J_1^o, J_2^o) of (8): v = J qd."""
-        j1, j2 = self.arm_jacobians(q)
-        out = np.zeros((6, self.n_joints))
-        out[:3, : j1.shape[1]] = j1
-        out[3:, j1.shape[1]:] = j2
-        return out
+        return kernels.object_poses_jacobian(self._arrays, np.asarray(q, dtype=float))[1]
 
     def jacobian_dot_qd(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Jdot qd for J of (8): the reported accelerations at zero joint acceleration.
-
-        With s_j = p_oj - p_tip,j and omega_j the end-effector rate,
-        d/dt(T_j J_j) qd_j = J_j' qd_j - omega_j^2 (s_j, 0).
-        """
-        out = np.empty(6)
-        for j, (arm, qj, qdj) in enumerate(zip(self.arms, self.split(q), self.split(qd))):
-            tip = arm.forward_kinematics(qj)
-            offset = object_pose_through_arm(tip, self.grasp_points[j], self.grasp_angles[j])[:2] - tip[:2]
-            omega = float(np.sum(qdj))
-            acc = arm.jdot_qd(qj, qdj)
-            acc[:2] -= omega * omega * offset
-            out[3 * j: 3 * j + 3] = acc
-        return out
+        """Jdot qd for J of (8) (:func:`coop_model.kernels.jacobian_dot_qd`)."""
+        return kernels.jacobian_dot_qd(self._arrays, np.asarray(q, dtype=float),
+                                       np.asarray(qd, dtype=float))
 
     def arm_gravity(self, q: np.ndarray) -> np.ndarray:
         """Stacked g(q) of (9)."""
-        return np.concatenate([arm.gravity_torque(qj) for arm, qj in zip(self.arms, self.split(q))])
+        return kernels.arm_gravity(self._arrays, np.asarray(q, dtype=float))
 
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         """tau_g = g(q) + J^T(q) W^+ g_o (section 3): the arms' weight plus half the
@@ -134,8 +151,8 @@ class CooperativeModel:
     def grasp_tip_poses(self, object_pose: np.ndarray) -> np.ndarray:
         """Tip poses that grasp the object at ``object_pose`` = (x, y, phi), shape (2, 3)."""
         object_pose = np.asarray(object_pose, dtype=float)
-        rot = rotation(float(object_pose[2]))
-        return np.vstack([np.concatenate([object_pose[:2] + rot @ d, [object_pose[2] + a]])
+        phi = float(object_pose[2])
+        return np.vstack([np.concatenate([object_pose[:2] + rotate(phi, d), [object_pose[2] + a]])
                           for d, a in zip(self.grasp_points, self.grasp_angles)])
 
     def assemble(self, object_pose: np.ndarray,

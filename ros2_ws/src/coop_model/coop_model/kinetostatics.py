@@ -8,17 +8,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .angles import wrap_angle
+
 __all__ = [
     "grasp_matrix",
     "grasp_matrix_pinv",
     "internal_basis",
     "rotation",
+    "rotate",
     "twist_transfer",
     "object_pose_through_arm",
     "reported_jacobian",
     "reported_wrench",
     "internal_wrench",
-    "wrap_angle",
+    "absolute_relative",
 ]
 
 _I3 = np.eye(3)
@@ -53,6 +56,16 @@ def rotation(angle: float) -> np.ndarray:
 
 
 @njit(cache=True)
+def rotate(angle: float, v: np.ndarray) -> np.ndarray:
+    """R(angle) v for a planar vector v."""
+    r = rotation(angle)
+    out = np.empty(2)
+    out[0] = r[0, 0] * v[0] + r[0, 1] * v[1]
+    out[1] = r[1, 0] * v[0] + r[1, 1] * v[1]
+    return out
+
+
+@njit(cache=True)
 def twist_transfer(offset: np.ndarray) -> np.ndarray:
     """Matrix taking a planar twist at point A to the twist at point A + offset.
 
@@ -68,12 +81,6 @@ def twist_transfer(offset: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def wrap_angle(angle: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
-
-
-@njit(cache=True)
 def object_pose_through_arm(tip_pose: np.ndarray, grasp_point: np.ndarray,
                             grasp_angle: float) -> np.ndarray:
     """Object pose x_oj seen through arm j's kinematics (case-study.md section 2).
@@ -82,7 +89,7 @@ def object_pose_through_arm(tip_pose: np.ndarray, grasp_point: np.ndarray,
     the grasp point in the object frame and alpha_j the grasp angle.
     """
     phi = tip_pose[2] - grasp_angle
-    rd = rotation(phi) @ grasp_point
+    rd = rotate(phi, grasp_point)
     out = np.empty(3)
     out[0] = tip_pose[0] - rd[0]
     out[1] = tip_pose[1] - rd[1]
@@ -111,3 +118,16 @@ def reported_wrench(tip_wrench: np.ndarray, tip_offset: np.ndarray) -> np.ndarra
 def internal_wrench(h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
     """h_i of (3) with V of (4): h_i = (h_1 - h_2) / 2 (the squeeze on the object)."""
     return 0.5 * (np.asarray(h1, dtype=float) - np.asarray(h2, dtype=float))
+
+
+@njit(cache=True)
+def absolute_relative(object_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x_a, x_r) of section 4 from the object poses x_o1, x_o2 seen through the two
+    arms (the rows of ``object_poses``): x_r = x_o1 - x_o2 and
+    x_a = x_o2 + x_r / 2 = (x_o1 + x_o2) / 2, the yaws wrapped (so x_a's yaw is the
+    mean on the circle)."""
+    x_r = object_poses[0] - object_poses[1]
+    x_r[2] = wrap_angle(x_r[2])
+    x_a = object_poses[1] + 0.5 * x_r
+    x_a[2] = wrap_angle(x_a[2])
+    return x_a, x_r

@@ -4,9 +4,10 @@ The file has the layout ``ros2 run ... --params-file`` takes: a ``/**:`` section
 shared by every node and per-node sections, each holding ``ros__parameters``.
 Nested mappings are flattened with dots (``arm.link_lengths``), as ROS 2 does.
 
-Every value a user can hand in goes through the validators below; a missing,
-non-finite, non-positive or wrongly sized value is a :class:`ParameterError`
-naming the field and the value.
+Every parameter is declared once in :mod:`coop_model.schema`; the builders here
+validate against it (a missing, non-finite, out-of-range or wrongly sized value is a
+:class:`ParameterError` naming the field and the value) and add the rules that tie
+several parameters together.
 """
 from __future__ import annotations
 
@@ -20,7 +21,6 @@ import yaml
 
 __all__ = [
     "ParameterError",
-    "default_parameter_file",
     "load_parameter_file",
     "read_parameter_document",
     "check_parameter_file",
@@ -39,21 +39,6 @@ __all__ = [
 
 class ParameterError(ValueError):
     """A parameter is missing or has a value that cannot be used."""
-
-
-def default_parameter_file() -> Path:
-    """The project's parameter file, ``coop_bringup/config/case_study.yaml``.
-
-    Found through the ament index where ``coop_bringup`` is installed (colcon, or a
-    venv with AMENT_PREFIX_PATH set), else in the source tree beside this package
-    (the editable install of ``make setup``).
-    """
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("coop_bringup")) / "config" / "case_study.yaml"
-    except (ImportError, LookupError, OSError):  # not installed, not indexed, no index set
-        pass
-    return Path(__file__).resolve().parents[2] / "coop_bringup" / "config" / "case_study.yaml"
 
 
 def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -116,46 +101,29 @@ def load_parameter_file(path: str | Path, node_name: str | None = None) -> dict[
     return merged
 
 
-#: parameters rclpy declares on every node (allowed in any parameter file)
-ROS_BUILTIN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+def check_parameter_file(path: str | Path, node_name: str | None = None,
+                         namespace: str = "/") -> None:
+    """Refuse a parameter file with sections or keys the project does not know
+    (:mod:`coop_model.schema`): the error names every unknown one, with the new name of
+    a renamed parameter or the nearest known name.  A section of ``node_name`` (a
+    renamed node) may hold any parameter of any node."""
+    import difflib
 
-
-def check_parameter_file(path: str | Path, reference: str | Path | None = None,
-                         node_name: str | None = None, namespace: str = "/") -> None:
-    """Refuse a parameter file with sections or keys the project does not know.
-
-    Known are the sections and keys of ``reference`` (the shipped file: it holds every
-    parameter of every node), the sections of ``node_name`` (a renamed node), ROS's
-    own parameters and ``qos_overrides.*``.  A key of a node's section may be any
-    shared or own parameter; a key of ``/**`` any parameter of any node.  The error
-    names every unknown key and suggests the nearest known one.
-    """
-    known = read_parameter_document(reference or default_parameter_file())
-    everything = set().union(*known.values()) | set(ROS_BUILTIN_PARAMETERS)
-    shared = set(known.get("/**", {})) | set(ROS_BUILTIN_PARAMETERS)
+    from . import schema
     own = set(node_sections(node_name, namespace)) if node_name else set()
     problems: list[str] = []
     for section, values in read_parameter_document(path).items():
         bare = section.lstrip("/")
         if section == "/**" or section in own:
-            allowed = everything
-        elif bare in known or section in known:
-            allowed = shared | set(known.get(bare, known.get(section, {})))
+            problems += schema.unknown_keys("/**", values)
+        elif bare in schema.NODES:
+            problems += schema.unknown_keys(bare, values)
         else:
-            problems.append(f"unknown section '{section}'{_suggest(section, known)}")
-            continue
-        for key in values:
-            if key not in allowed and not key.startswith("qos_overrides."):
-                problems.append(f"unknown parameter '{key}' in section '{section}'"
-                                f"{_suggest(key, allowed)}")
+            close = difflib.get_close_matches(section, list(schema.SECTIONS), n=1, cutoff=0.6)
+            problems.append(f"unknown section '{section}'" + (f" (did you mean '{close[0]}'?)"
+                                                               if close else ""))
     if problems:
         raise ParameterError(f"parameter file {path}: " + "; ".join(problems))
-
-
-def _suggest(name: str, known) -> str:
-    import difflib
-    close = difflib.get_close_matches(name, sorted(map(str, known)), n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 @dataclass(frozen=True)
@@ -310,31 +278,17 @@ class ArmParameters:
 
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any]) -> "ArmParameters":
-        lengths = require_vector(params, "arm.link_lengths", len(_lookup_list(params, "arm.link_lengths")),
-                                 positive=True)
-        n = lengths.size
-        for key in ("arm.link_com", "arm.link_mass", "arm.link_inertia"):
-            # name the link table too: the size is set by arm.link_lengths
-            items = _lookup_list(params, key)
-            if len(items) != n:
-                raise ParameterError(f"parameter '{key}' must have {n} values, one per link of "
-                                     f"'arm.link_lengths' ({n} values), got {len(items)}: {items!r}")
-        com = require_vector(params, "arm.link_com", n, positive=True)
-        for k in range(n):
-            if com[k] > lengths[k]:
-                raise ParameterError(f"parameter 'arm.link_com' must lie on the links "
-                                     f"(at most arm.link_lengths), got {com.tolist()}")
-        return cls(lengths, com,
-                   require_vector(params, "arm.link_mass", n, positive=True),
-                   require_vector(params, "arm.link_inertia", n, positive=True))
-
-
-def _lookup_list(params: Mapping[str, Any], key: str) -> list:
-    value = _lookup(params, key)
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) == 0:
-        raise ParameterError(f"parameter '{key}' must be a non-empty list of numbers, "
-                             f"got {value!r}")
-    return list(value)
+        from . import schema
+        arm = {name: np.array(value) for name, value in schema.validate(
+            "/**", {k: v for k, v in params.items() if k.startswith("arm.")}, complete=False).items()}
+        for key in ("arm.link_lengths", "arm.link_com", "arm.link_mass", "arm.link_inertia"):
+            if key not in arm:
+                raise ParameterError(f"parameter '{key}' is missing")
+        if np.any(arm["arm.link_com"] > arm["arm.link_lengths"]):
+            raise ParameterError(f"parameter 'arm.link_com' must lie on the links "
+                                 f"(at most arm.link_lengths), got {arm['arm.link_com'].tolist()}")
+        return cls(arm["arm.link_lengths"], arm["arm.link_com"], arm["arm.link_mass"],
+                   arm["arm.link_inertia"])
 
 
 @dataclass(frozen=True)
@@ -346,19 +300,12 @@ class ObjectParameters:
     radius: float
 
 
-#: Defaults of the internal-force loop of the ``object_space_force`` law (issue 7),
-#: used when a parameter file has no ``gains.kf`` / ``gains.ki`` /
-#: ``gains.force_integral_limit`` / ``gains.squeeze`` (older files keep working).
-FORCE_LOOP_DEFAULTS: dict[str, tuple[float, ...]] = {
-    "kf": (0.2, 0.2, 0.2),                        # N/N (dimensionless), per (fx, fy, mz)
-    "ki": (300.0, 300.0, 300.0),                  # 1/s
-    "force_integral_limit": (50.0, 50.0, 5.0),    # N, N, N m (anti-windup clamp)
-    "squeeze": (0.0, 0.0, 0.0),                   # N, N, N m, object frame
-}
-
-
-def _force_default(name: str):
-    return lambda: np.array(FORCE_LOOP_DEFAULTS[name], dtype=float)
+def _schema_default(name: str):
+    def default() -> np.ndarray:
+        from . import schema
+        value = schema.lookup("/**", name).default
+        return np.array([value, 0.0, 0.0] if name == "gains.squeeze" else value, dtype=float)
+    return default
 
 
 @dataclass(frozen=True, eq=False)
@@ -369,38 +316,41 @@ class Gains:
     its integrator (N, N, N m) and the desired internal wrench ``squeeze`` (fx, fy, mz
     in the object frame; the parameter may be a scalar s, meaning (s, 0, 0): a normal
     force s along the grasp axis, positive = compression).  The force-loop fields
-    are optional (defaults :data:`FORCE_LOOP_DEFAULTS`)."""
+    are optional: a file without them gets the schema's defaults."""
 
     kp: np.ndarray
     kd: np.ndarray
     k_object: np.ndarray
-    kf: np.ndarray = field(default_factory=_force_default("kf"))
-    ki: np.ndarray = field(default_factory=_force_default("ki"))
-    force_integral_limit: np.ndarray = field(default_factory=_force_default("force_integral_limit"))
-    squeeze: np.ndarray = field(default_factory=_force_default("squeeze"))
+    kf: np.ndarray = field(default_factory=_schema_default("gains.kf"))
+    ki: np.ndarray = field(default_factory=_schema_default("gains.ki"))
+    force_integral_limit: np.ndarray = field(default_factory=_schema_default("gains.force_integral_limit"))
+    squeeze: np.ndarray = field(default_factory=_schema_default("gains.squeeze"))
 
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any], n_joints: int) -> "Gains":
-        optional = {}
-        for name in ("kf", "ki", "force_integral_limit"):
-            if f"gains.{name}" in params:
-                optional[name] = require_vector(params, f"gains.{name}", 3, positive=True)
-        if "gains.squeeze" in params:
-            value = params["gains.squeeze"]
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                number = require_scalar(params, "gains.squeeze", positive=False)
+        from . import schema
+        values = {k: v for k, v in params.items() if k.startswith("gains.")}
+        squeeze = values.pop("gains.squeeze", None)
+        checked = schema.validate("/**", values, complete=False, links=n_joints // 2)
+        for key in ("gains.kp", "gains.kd", "gains.k_object"):
+            if key not in checked:
+                raise ParameterError(f"parameter '{key}' is missing")
+        optional = {name: np.array(checked[f"gains.{name}"]) for name in
+                    ("kf", "ki", "force_integral_limit") if f"gains.{name}" in checked}
+        if squeeze is not None:
+            if isinstance(squeeze, (int, float)) and not isinstance(squeeze, bool):
+                number = schema.lookup("/**", "gains.squeeze").check(squeeze)
                 optional["squeeze"] = np.array([number, 0.0, 0.0])
             else:
-                optional["squeeze"] = require_vector(params, "gains.squeeze", 3)
-        return cls(require_vector(params, "gains.kp", n_joints, positive=True),
-                   require_vector(params, "gains.kd", n_joints, positive=True),
-                   require_vector(params, "gains.k_object", 3, positive=True), **optional)
+                optional["squeeze"] = require_vector({"gains.squeeze": squeeze}, "gains.squeeze", 3)
+        return cls(np.array(checked["gains.kp"]), np.array(checked["gains.kd"]),
+                   np.array(checked["gains.k_object"]), **optional)
 
 
 @dataclass(frozen=True, eq=False)
 class CaseStudyParameters:
     """The shared (``/**``) parameters: the two-arm system, the nominal object, the
-    nominal initial configuration and the gains (case-study.md sections 1, 3, 5)."""
+    nominal initial configuration and the gains (docs/theory.md, the case study)."""
 
     gravity: float
     control_period: float
@@ -413,23 +363,36 @@ class CaseStudyParameters:
 
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any]) -> "CaseStudyParameters":
+        """Validated against :mod:`coop_model.schema` (a ParameterError names the
+        first bad or missing parameter)."""
+        from . import schema
         arm = ArmParameters.from_parameters(params)
         n = 2 * arm.link_lengths.size
+        gains = Gains.from_parameters(params, n)
+        required = [p.name for p in schema.SHARED if not p.name.startswith(("arm.", "gains."))]
+        for name in required:
+            _lookup(params, name)
+        values = schema.validate("/**", {k: params[k] for k in required}, complete=False,
+                                 links=arm.link_lengths.size)
         return cls(
-            gravity=require_scalar(params, "gravity"),
-            control_period=require_scalar(params, "control_period"),
+            gravity=values["gravity"],
+            control_period=values["control_period"],
             arm=arm,
-            bases=np.vstack([require_vector(params, "arm1_base", 2),
-                             require_vector(params, "arm2_base", 2)]),
-            object=ObjectParameters(require_scalar(params, "object.mass"),
-                                    require_scalar(params, "object.inertia"),
-                                    require_scalar(params, "object.radius")),
-            initial_joint_positions=require_vector(params, "initial.joint_positions", n),
-            initial_object_pose=require_vector(params, "initial.object_pose", 3),
-            gains=Gains.from_parameters(params, n),
+            bases=np.array([values["arm1_base"], values["arm2_base"]]),
+            object=ObjectParameters(values["object.mass"], values["object.inertia"],
+                                    values["object.radius"]),
+            initial_joint_positions=np.array(values["initial.joint_positions"]),
+            initial_object_pose=np.array(values["initial.object_pose"]),
+            gains=gains,
         )
 
     @classmethod
     def from_file(cls, path: str | Path, node_name: str | None = None) -> "CaseStudyParameters":
         """Load and validate the shared parameters of a parameter file."""
         return cls.from_parameters(load_parameter_file(path, node_name))
+
+    @classmethod
+    def defaults(cls) -> "CaseStudyParameters":
+        """The shipped shared parameters (:mod:`coop_model.schema`)."""
+        from . import schema
+        return cls.from_parameters(schema.defaults("/**"))

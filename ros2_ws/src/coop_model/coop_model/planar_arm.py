@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .angles import wrap_angle
+
 __all__ = [
     "PlanarArm",
     "arm_dynamics",
@@ -170,10 +172,6 @@ def potential_energy(base: np.ndarray, lengths: np.ndarray, com: np.ndarray,
     return energy
 
 
-def _wrap(angle: float) -> float:
-    return float((angle + np.pi) % (2.0 * np.pi) - np.pi)
-
-
 @dataclass(frozen=True, eq=False)
 class PlanarArm:
     """Model of one planar arm: parameters only, never mutated (states are arrays).
@@ -250,6 +248,23 @@ class PlanarArm:
         qd = np.asarray(qd, dtype=float)
         return 0.5 * float(qd @ self.mass_matrix(q) @ qd)
 
+    def wrist(self, x, y, theta):
+        """(wx, wy, cos q_2) of a 3-link arm with its tip at (x, y, theta_3): the wrist
+        (tip minus the last link) relative to the base, and the cosine of the elbow
+        angle that reaches it; the pose is in reach iff |cos q_2| <= 1.  Floats or
+        arrays (element-wise)."""
+        l1, l2, l3 = self.lengths
+        wx = x - l3 * np.cos(theta) - self.base[0]
+        wy = y - l3 * np.sin(theta) - self.base[1]
+        return wx, wy, (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+
+    def out_of_reach(self, what: str, wx: float, wy: float) -> str:
+        """The message for ``what`` (a pose, in words) out of reach, its wrist at
+        (wx, wy) from the base (:meth:`wrist`)."""
+        l1, l2 = self.lengths[:2]
+        return (f"{what} is out of reach: the wrist would be {float(np.hypot(wx, wy)):.6g} m "
+                f"from the base, reachable range is [{abs(l1 - l2):.6g}, {l1 + l2:.6g}] m")
+
     def inverse_kinematics(self, tip_pose: np.ndarray, elbow_sign: float) -> np.ndarray:
         """Analytic inverse kinematics of a 3-link arm for a tip pose (x, y, theta_3).
 
@@ -259,18 +274,12 @@ class PlanarArm:
         if self.dof != 3:
             raise ValueError(f"analytic inverse kinematics needs 3 links, this arm has {self.dof}")
         x, y, theta = (float(v) for v in tip_pose)
-        l1, l2, l3 = self.lengths
-        wx = x - l3 * np.cos(theta) - self.base[0]
-        wy = y - l3 * np.sin(theta) - self.base[1]
-        cos_q2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+        l1, l2 = self.lengths[:2]
+        wx, wy, cos_q2 = self.wrist(x, y, theta)
         if not -1.0 <= cos_q2 <= 1.0:
-            distance = float(np.hypot(wx, wy))
-            raise ValueError(
-                f"tip pose ({x:.6g}, {y:.6g}, {theta:.6g}) is out of reach: the wrist is "
-                f"{distance:.6g} m from the base, reachable range is "
-                f"[{abs(l1 - l2):.6g}, {l1 + l2:.6g}] m")
+            raise ValueError(self.out_of_reach(f"tip pose ({x:.6g}, {y:.6g}, {theta:.6g})", wx, wy))
         q2 = float(np.copysign(np.arccos(cos_q2), elbow_sign))
         q1 = float(np.arctan2(wy, wx) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2)))
-        q1 = _wrap(q1)
-        q3 = _wrap(theta - q1 - q2)
+        q1 = wrap_angle(q1)
+        q3 = wrap_angle(theta - q1 - q2)
         return np.array([q1, q2, q3])

@@ -19,37 +19,17 @@ the exact wrench end effector j exerts on the object (world axes, at the tip).
 One step is a classical RK4 step with the torque held, followed by a projection of
 positions and velocities back onto the constraint manifold in the metric of Mbar
 (the smallest change of kinetic energy).  The kernels are numba-compiled functions of
-a :class:`ChainArrays` tuple, built once from the model.
+the model's :class:`~coop_model.kernels.KernelArrays` (``model.kernel_arrays()``).
 """
 from __future__ import annotations
-
-from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
-from coop_model.kinetostatics import twist_transfer, wrap_angle
+from coop_model.angles import wrap_angle
+from coop_model.kinetostatics import rotate, twist_transfer
 from coop_model.planar_arm import (arm_dynamics, forward_kinematics, potential_energy,
                                    tip_jacobian, tip_jdot_qd)
-
-#: The model's parameters as arrays, in the form the compiled kernels take.
-ChainArrays = namedtuple("ChainArrays", [
-    "bases", "lengths", "com", "mass", "inertia",       # (2, 2), (2, n) x 4
-    "grasp_points", "grasp_angles",                      # (2, 2), (2,)
-    "object_mass", "object_inertia", "gravity",         # floats
-])
-
-
-@njit(cache=True)
-def _grasp_offset(arrays, j, phi):
-    """R(phi) d_j: grasp point j relative to the object centre, world axes."""
-    c = np.cos(phi)
-    s = np.sin(phi)
-    d = arrays.grasp_points[j]
-    out = np.empty(2)
-    out[0] = c * d[0] - s * d[1]
-    out[1] = s * d[0] + c * d[1]
-    return out
 
 
 @njit(cache=True)
@@ -71,7 +51,7 @@ def _saddle_system(arrays, x):
                                      arrays.inertia[j], arrays.gravity, qj, qdj)
         big_m[s, s] = m_j
         bias[s] = -(c_j + g_j)
-        rd = _grasp_offset(arrays, j, phi)
+        rd = rotate(phi, arrays.grasp_points[j])   # R(phi) d_j
         jac[3 * j:3 * j + 3, s] = tip_jacobian(arrays.lengths[j], qj)
         jac[3 * j:3 * j + 3, 2 * n:2 * n + 3] = -twist_transfer(rd)
         acc = tip_jdot_qd(arrays.lengths[j], qj, qdj)
@@ -159,7 +139,7 @@ def constraint_residual(arrays, x):
     out = np.empty(6)
     for j in range(2):
         tip = forward_kinematics(arrays.bases[j], arrays.lengths[j], x[j * n:(j + 1) * n])
-        rd = _grasp_offset(arrays, j, phi)
+        rd = rotate(phi, arrays.grasp_points[j])   # R(phi) d_j
         out[3 * j] = tip[0] - p_o[0] - rd[0]
         out[3 * j + 1] = tip[1] - p_o[1] - rd[1]
         out[3 * j + 2] = wrap_angle(tip[2] - phi - arrays.grasp_angles[j])
@@ -192,6 +172,13 @@ SANE, NON_FINITE, OUT_OF_REACH, TOO_FAST, OFF_GRASP = range(5)
 
 
 @njit(cache=True)
+def object_reach(arrays, j):
+    """How far the object centre can be from arm j's base: the arm's reach sum(L)
+    plus the distance |d_j| of its grasp point from the centre."""
+    return np.sum(arrays.lengths[j]) + np.sqrt(np.sum(arrays.grasp_points[j] ** 2))
+
+
+@njit(cache=True)
 def divergence(arrays, x, max_speed, max_violation):
     """(code, index, value) of the first bound state x breaks, in this order: a
     non-finite entry (its index); the object centre farther from arm j's base than
@@ -208,8 +195,7 @@ def divergence(arrays, x, max_speed, max_violation):
         dx = x[2 * n] - arrays.bases[j, 0]
         dy = x[2 * n + 1] - arrays.bases[j, 1]
         distance = np.sqrt(dx * dx + dy * dy)
-        reach = np.sum(arrays.lengths[j]) + np.sqrt(np.sum(arrays.grasp_points[j] ** 2))
-        if distance > reach + max_violation:
+        if distance > object_reach(arrays, j) + max_violation:
             return OUT_OF_REACH, j, distance
     for i in range(nq):
         if abs(x[nq + i]) > max_speed:

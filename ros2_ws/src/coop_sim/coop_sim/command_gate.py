@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from coop_model import cdr
+from coop_model.cdr import align
 
 __all__ = ["CommandRejected", "CommandGate", "Fallback", "REJECTION_REASONS"]
 
@@ -32,7 +33,7 @@ class CommandRejected(ValueError):
     """An effort command that must not be applied; ``reason`` is one of REJECTION_REASONS.
 
     The detail is only formatted when the exception is printed: a storm of junk is
-    rejected at a few us each and logged at most once a second.  Printing never fails:
+    rejected cheaply and logged at most once a second.  Printing never fails:
     a detail that cannot be formatted is replaced by the error that stopped it."""
 
     def __init__(self, reason: str, detail: Callable[[], str]) -> None:
@@ -60,17 +61,11 @@ def _u32(buf: np.ndarray, pos: int) -> int:
 
 
 @njit(cache=True)
-def _aligned(pos: int, size: int) -> int:
-    """Next CDR offset aligned to ``size`` (alignment counts from byte 4)."""
-    return pos + (size - (pos - 4) % size) % size
-
-
-@njit(cache=True)
 def _scan(buf: np.ndarray, names_block: np.ndarray, names_mask: np.ndarray, n: int) -> tuple[int, int, int]:
     """(code, stamp ns, effort offset) of a little-endian CDR sensor_msgs/JointState
     in ``buf`` (uint8): the names compared with ``names_block`` (the expected name
     sequence as CDR, a 4-aligned block whose padding ``names_mask`` hides), the
-    effort count with n, the efforts for finiteness.  About 1 us, so that a storm of
+    effort count with n, the efforts for finiteness.  Compiled, so that a storm of
     junk costs the simulator little more than DDS's own take."""
     size = buf.size
     if size < 24:
@@ -86,7 +81,7 @@ def _scan(buf: np.ndarray, names_block: np.ndarray, names_mask: np.ndarray, n: i
     frame = _u32(buf, 12)
     if frame < 1 or 16 + frame > size:
         return _MALFORMED, stamp, 0
-    pos = _aligned(16 + frame, 4)
+    pos = align(16 + frame, 4)
     block = names_block.size
     names_ok = pos + block <= size
     if names_ok:
@@ -104,7 +99,7 @@ def _scan(buf: np.ndarray, names_block: np.ndarray, names_mask: np.ndarray, n: i
         if count > size:
             return _MALFORMED, stamp, 0
         for _ in range(count):
-            pos = _aligned(pos, 4)
+            pos = align(pos, 4)
             if pos + 4 > size:
                 return _MALFORMED, stamp, 0
             pos += 4 + _u32(buf, pos)
@@ -112,13 +107,13 @@ def _scan(buf: np.ndarray, names_block: np.ndarray, names_mask: np.ndarray, n: i
                 return _MALFORMED, stamp, 0
     effort_at, effort_count = 0, 0
     for _ in range(3):                      # position, velocity, effort: the last one stays
-        pos = _aligned(pos, 4)
+        pos = align(pos, 4)
         if pos + 4 > size:
             return _MALFORMED, stamp, 0
         count = _u32(buf, pos)
         pos += 4
         if count:
-            pos = _aligned(pos, 8)
+            pos = align(pos, 8)
             if pos + 8 * count > size:
                 return _MALFORMED, stamp, 0
         effort_at, effort_count = pos, count
@@ -170,7 +165,7 @@ class CommandGate:
                      repeat_ns: int = -1) -> tuple[int, int, np.ndarray] | None:
         """The newest valid command among ``messages`` (oldest first) as (its index,
         stamp ns, torque), or None.  Each message is judged and counted as
-        :meth:`check` would, without raising: a storm's junk costs a scan (~1 us) and a
+        :meth:`check` would, without raising: a storm's junk costs a scan and a
         count each (:meth:`last_rejection` describes the newest one, for a log line)."""
         best = None
         for index, data in enumerate(messages):

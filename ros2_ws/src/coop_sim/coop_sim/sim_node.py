@@ -18,9 +18,9 @@ Modes (parameter ``mode``, architecture.md "Time and rate"):
   one are counted as not fresh and reported, with the command round trip (state
   published to command received) and the time per tick (p50/p99 over the last 1000).
   The commands are read at each tick from a
-  :class:`~coop_model.ros_support.PolledSubscription` (node ``<name>_command_reader``),
-  not by the executor: DDS keeps the newest ``COMMAND_DEPTH`` and a step reads at most
-  that many (~10-15 us each), so a storm on ``effort_commands`` costs each step a
+  :class:`~coop_ros.polled.PolledSubscription` (node ``<name>_command_reader``),
+  not by the executor: DDS keeps the newest ``topics.COMMAND_DEPTH`` and a step reads at most
+  that many, so a storm on ``effort_commands`` costs each step a
   bounded time instead of starving the timer.  A late tick is not caught up: the plant
   pauses (stepping the missed periods on the held command is a control delay of
   several periods, which destabilized the joint-space law under a storm).
@@ -50,7 +50,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -58,12 +57,14 @@ from visualization_msgs.msg import MarkerArray
 
 from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
-from coop_model.parameters import (CaseStudyParameters, ParameterError, require_choice,
-                                   require_scalar, require_vector)
+from coop_model import schema
+from coop_model.parameters import CaseStudyParameters, ParameterError
 from coop_model.rolling import RollingSamples
-from coop_model.ros_support import (SHARED_PARAMETERS, ParameterSpec, PolledSubscription, Throttle,
-                                    DiagnosticsMessage, declare_parameters, guard_parameter_updates,
-                                    run_node)
+from coop_ros import topics
+from coop_ros.diagnostics import DiagnosticsMessage, Throttle
+from coop_ros.parameters import declare_parameters, guard_parameter_updates
+from coop_ros.polled import PolledSubscription
+from coop_ros.runtime import run_node
 
 from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, Fallback
 from .scene import scene_markers
@@ -71,9 +72,6 @@ from .simulator import ClosedChainSimulator, SimulationDiverged
 
 __all__ = ["SimNode", "SimConfig", "main"]
 
-MODES = ("lock_step", "real_time")
-#: real time: commands kept between two ticks (a 10 kHz storm brings ~10 per tick)
-COMMAND_DEPTH = 50
 #: steps between two counts of the optional topics' subscribers
 SUBSCRIBER_REFRESH = 50
 #: joints per arm on the graph's topics (JOINT_NAMES)
@@ -82,28 +80,6 @@ ARM_JOINTS = len(JOINT_NAMES) // 2
 DIVERGED_EXIT_CODE = 2
 #: wall seconds a diverged run waits for its last diagnostics to be acknowledged
 FINAL_DIAGNOSTICS_TIMEOUT = 1.0
-
-SIM_PARAMETERS = (
-    ParameterSpec("true_radius", "radius of the simulated (true) object [m]", minimum=0.0),
-    ParameterSpec("mode", "lock_step: the simulator owns time; real_time: 1 kHz wall clock",
-                  "string", choices=MODES),
-    ParameterSpec("duration", "simulated seconds to run, then stop stepping (0: forever)",
-                  minimum=0.0),
-    ParameterSpec("autostart", "start stepping at once (false: wait for ~/start)", "bool"),
-    ParameterSpec("command_timeout", "lock-step: wall seconds to wait for a command before "
-                  "the fallback", read_only=False, minimum=1e-4, maximum=60.0),
-    ParameterSpec("hold_timeout", "simulated seconds the last command is held when commands "
-                  "stop, before braking", read_only=False, minimum=0.0, maximum=10.0),
-    ParameterSpec("brake_damping", "braking fallback damping B per joint [N m s/rad]",
-                  "double_array", read_only=False),
-    ParameterSpec("effort_limit", "largest torque magnitude applied per joint [N m]",
-                  "double_array", read_only=False),
-    ParameterSpec("marker_period", "simulated seconds between scene/markers messages",
-                  minimum=1e-3),
-    ParameterSpec("diagnostics_period", "simulated seconds between diagnostics messages",
-                  minimum=1e-3),
-)
-
 
 @dataclass(frozen=True, eq=False)
 class SimConfig:
@@ -123,23 +99,22 @@ class SimConfig:
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> "SimConfig":
+        """Validated against :mod:`coop_model.schema` (section ``coop_sim``)."""
         shared = CaseStudyParameters.from_parameters(values)
         if shared.arm.link_lengths.size != ARM_JOINTS:
             raise ParameterError(f"parameter 'arm.link_lengths' must have {ARM_JOINTS} values, one per "
                                  f"joint of each arm on the graph's topics ({', '.join(JOINT_NAMES)}), "
                                  f"got {shared.arm.link_lengths.size}")
-        n = len(JOINT_NAMES)
-        return cls(shared=shared,
-                   true_radius=require_scalar(values, "true_radius"),
-                   mode=require_choice(values, "mode", MODES),
-                   duration=require_scalar(values, "duration", nonnegative=True),
-                   autostart=bool(values["autostart"]),
-                   command_timeout=require_scalar(values, "command_timeout"),
-                   hold_timeout=require_scalar(values, "hold_timeout", nonnegative=True),
-                   brake_damping=require_vector(values, "brake_damping", n, positive=True),
-                   effort_limit=require_vector(values, "effort_limit", n, positive=True),
-                   marker_period=require_scalar(values, "marker_period"),
-                   diagnostics_period=require_scalar(values, "diagnostics_period"))
+        own = schema.validate("coop_sim", values, complete=False)
+        for parameter in schema.NODES["coop_sim"]:
+            if parameter.name not in own:
+                raise ParameterError(f"parameter '{parameter.name}' is missing")
+        return cls(shared=shared, true_radius=own["true_radius"], mode=own["mode"],
+                   duration=own["duration"], autostart=own["autostart"],
+                   command_timeout=own["command_timeout"], hold_timeout=own["hold_timeout"],
+                   brake_damping=np.array(own["brake_damping"]),
+                   effort_limit=np.array(own["effort_limit"]),
+                   marker_period=own["marker_period"], diagnostics_period=own["diagnostics_period"])
 
 
 class SimNode(Node):
@@ -147,14 +122,14 @@ class SimNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_sim", **kwargs)
-        self._values = declare_parameters(self, SHARED_PARAMETERS + SIM_PARAMETERS, "coop_sim")
+        self._values = declare_parameters(self, "coop_sim")
         self._config = SimConfig.from_parameters(self._values)
         self._rejected_parameters = guard_parameter_updates(
-            self, self._values, self._apply, on_refusal=self._on_parameter_refusal)
+            self, self._values, self._validate, self._adopt, on_refusal=self._on_parameter_refusal)
         #: the newest rejection (a parameter change's reason, or the CommandRejected,
         #: formatted only when reported)
         self._last_rejection: object = ""
-        #: set to end the process (coop_model.ros_support.run_node): a diverged run
+        #: set to end the process (coop_ros.runtime.run_node): a diverged run
         self.exit_code: int | None = None
         config = self._config
         model = CooperativeModel.from_parameters(config.shared, radius=config.true_radius)
@@ -192,28 +167,29 @@ class SimNode(Node):
         self._wall_start = 0.0
 
         self._make_messages()
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self._pub_joints = self.create_publisher(JointState, "joint_states", reliable)
-        self._pub_pose = self.create_publisher(PoseStamped, "object/pose", reliable)
-        self._pub_twist = self.create_publisher(TwistStamped, "object/twist", reliable)
-        self._pub_tips = [self.create_publisher(WrenchStamped, f"arm{j}/tip_wrench", reliable)
-                          for j in (1, 2)]
-        self._pub_internal = self.create_publisher(WrenchStamped, "object/internal_wrench", reliable)
-        self._pub_clock = self.create_publisher(Clock, "clock", reliable)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
-        self._pub_markers = self.create_publisher(MarkerArray, "scene/markers", reliable)
+        reliable = topics.STREAM_QOS
+        self._pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, reliable)
+        self._pub_pose = self.create_publisher(PoseStamped, topics.OBJECT_POSE, reliable)
+        self._pub_twist = self.create_publisher(TwistStamped, topics.OBJECT_TWIST, reliable)
+        self._pub_tips = [self.create_publisher(WrenchStamped, name, reliable)
+                          for name in topics.TIP_WRENCHES]
+        self._pub_internal = self.create_publisher(WrenchStamped, topics.INTERNAL_WRENCH, reliable)
+        self._pub_clock = self.create_publisher(Clock, topics.CLOCK, reliable)
+        self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, reliable)
+        self._pub_markers = self.create_publisher(MarkerArray, topics.SCENE_MARKERS, reliable)
         self._optional_publishers = (*self._pub_tips, self._pub_internal, self._pub_pose,
                                      self._pub_twist, self._pub_markers)
         self._subscribed: set = set()
-        # raw CDR: a command is checked from its bytes (a few us) before any message
-        # object is built (rclpy's deserialisation costs ~70 us); in real time read at
-        # the tick, not by the executor (module docstring)
+        # raw CDR: a command is checked from its bytes before any message object is
+        # built (rclpy's deserialisation costs far more); in real time read at the
+        # tick, not by the executor (module docstring)
         self._inbox: PolledSubscription | None = None
         if config.mode == "lock_step":
-            self.create_subscription(JointState, "effort_commands", self._on_command, reliable, raw=True)
+            self.create_subscription(JointState, topics.EFFORT_COMMANDS, self._on_command, reliable,
+                                     raw=True)
         else:
-            self._inbox = PolledSubscription(self, JointState, "effort_commands", QoSProfile(
-                depth=COMMAND_DEPTH, reliability=ReliabilityPolicy.RELIABLE), "command_reader")
+            self._inbox = PolledSubscription(self, JointState, topics.EFFORT_COMMANDS,
+                                             topics.command_qos(), "command_reader")
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self.create_service(Trigger, "~/release", self._on_release)
         self.create_service(Trigger, "~/start", self._on_start)
@@ -237,9 +213,11 @@ class SimNode(Node):
         self._last_rejection = f"parameter change: {self._rejected_parameters.last}"
         self._publish_diagnostics(self._stamp())
 
-    def _apply(self, candidate: Mapping[str, Any]) -> None:
-        config = SimConfig.from_parameters(candidate)
-        if config.mode == "lock_step" and config.command_timeout != self._config.command_timeout:
+    def _validate(self, candidate: Mapping[str, Any], changed: frozenset[str]) -> SimConfig:
+        return SimConfig.from_parameters(candidate)
+
+    def _adopt(self, config: SimConfig, changed: frozenset[str]) -> None:
+        if "command_timeout" in changed and config.mode == "lock_step":
             self.destroy_timer(self._timer)
             self._timer = self._make_watchdog(config.command_timeout)
         self._config = config

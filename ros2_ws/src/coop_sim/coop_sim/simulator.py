@@ -13,12 +13,11 @@ from functools import cached_property
 import numpy as np
 
 from coop_model.cooperative import ELBOW_SIGNS, CooperativeModel
-from coop_model.kinetostatics import internal_wrench, reported_wrench, rotation
+from coop_model.kinetostatics import internal_wrench, reported_wrench, rotate
 
 from . import closed_chain
-from .closed_chain import ChainArrays
 
-__all__ = ["SimState", "SimOutputs", "ClosedChainSimulator", "SimulationDiverged", "chain_arrays",
+__all__ = ["SimState", "SimOutputs", "ClosedChainSimulator", "SimulationDiverged",
            "MAX_SPEED", "MAX_CONSTRAINT_VIOLATION"]
 
 #: Largest speed of a state [rad/s for the joints and the object's rotation, m/s for
@@ -68,25 +67,6 @@ class SimulationDiverged(ValueError):
                          f"{reason}; state left unchanged")
 
 
-def chain_arrays(model: CooperativeModel) -> ChainArrays:
-    """The model's parameters in the array form of the compiled kernels."""
-    arms = model.arms
-    if arms[0].dof != arms[1].dof:
-        raise ValueError("the closed-chain kernels take two arms with the same number of joints")
-    return ChainArrays(
-        bases=np.array([a.base for a in arms]),
-        lengths=np.array([a.lengths for a in arms]),
-        com=np.array([a.com for a in arms]),
-        mass=np.array([a.mass for a in arms]),
-        inertia=np.array([a.inertia for a in arms]),
-        grasp_points=np.array(model.grasp_points, dtype=float),
-        grasp_angles=np.array(model.grasp_angles, dtype=float),
-        object_mass=float(model.object_mass),
-        object_inertia=float(model.object_inertia),
-        gravity=float(model.gravity),
-    )
-
-
 class ClosedChainSimulator:
     """Exact closed-chain dynamics of two arms holding a disk (case-study.md §6).
 
@@ -98,7 +78,7 @@ class ClosedChainSimulator:
                  qd: np.ndarray | None = None, object_twist: np.ndarray | None = None,
                  t: float = 0.0) -> None:
         self.model = model
-        self._arrays = chain_arrays(model)
+        self._arrays = model.kernel_arrays()
         n = model.n_joints
         q = _vector("q", q, n)
         object_pose = _vector("object_pose", object_pose, 3)
@@ -170,7 +150,7 @@ class ClosedChainSimulator:
         if code == closed_chain.NON_FINITE:
             return f"entry {index} of the state (q, p_o, phi_o, qd, v_o) is {value}"
         if code == closed_chain.OUT_OF_REACH:
-            reach = float(np.sum(self.model.arms[index].lengths)) + self.model.radius
+            reach = float(closed_chain.object_reach(self._arrays, index))
             return (f"the object centre is {value:.6g} m from arm {index + 1}'s base, beyond the "
                     f"arm's reach of {reach:.6g} m (links plus the object radius)")
         if code == closed_chain.TOO_FAST:
@@ -190,8 +170,8 @@ class ClosedChainSimulator:
         """Tip, reported and internal wrenches at the current state under the held torque."""
         _, lam = closed_chain.derivative(self._arrays, self._x, self._tau)
         pose = self._x[self.model.n_joints:self.model.n_joints + 3]
-        rot = rotation(float(pose[2]))
-        reported = np.vstack([reported_wrench(lam[j], rot @ self.model.grasp_points[j])
+        phi = float(pose[2])
+        reported = np.vstack([reported_wrench(lam[j], rotate(phi, self.model.grasp_points[j]))
                               for j in range(2)])
         return SimOutputs(lam.copy(), reported, internal_wrench(reported[0], reported[1]),
                           self._tau.copy())
