@@ -132,6 +132,7 @@ def test_processes_with_a_copy_of_the_shipped_file_run_and_label_the_law_asked_f
     fx, fy, _ = entry["steady_state"]["internal_wrench"]
     assert (fx * fx + fy * fy) ** 0.5 < 5.0       # the object-space law's squeeze, not 301 N
     assert entry["verdict"]["passed"] and entry["facts"]["simulated_s"] == pytest.approx(2.0)
+    assert entry["model"] == "recorded"          # the bag carries the run's parameters
 
 
 def test_a_switch_run_is_recorded_as_such_and_analysed_beside_a_run_of_its_first_law(tmp_path):
@@ -172,3 +173,21 @@ def test_a_diverging_run_ends_and_fails_with_exit_2(tmp_path, capfd):
     assert main(["run", "--law", "joint_space", "--params", str(path)]) == 2
     out = capfd.readouterr().out
     assert "FAILED (" in out and "diverged" in out
+
+
+def test_a_run_with_other_link_lengths_is_analysed_from_its_bag_with_its_own_model(tmp_path):
+    """The bag carries the run's parameters: analysed alone, it gives the same object
+    error as the in-memory run's own nominal model, not the shipped one's."""
+    from coop_bag.analysis import analyze
+    document = yaml.safe_load(default_parameter_file().read_text())
+    document["/**"]["ros__parameters"]["arm"]["link_lengths"] = [0.55, 0.3, 0.1]
+    document["/**"]["ros__parameters"]["initial"]["object_pose"] = [0.5, 0.55, 0.0]
+    document["coop_ik"]["ros__parameters"]["goal_pose"] = [0.3, 0.35, 0.7853981633974483]
+    path = tmp_path / "long_arms.yaml"
+    path.write_text(yaml.safe_dump(document))
+    assert main(["run", "--law", "object_space", "--params", str(path),
+                 "--record", str(tmp_path / "bag")]) == 0
+    entry = analyze([tmp_path / "bag"], tmp_path / "out", figures=False)["laws"]["object_space"]
+    assert entry["model"] == "recorded" and entry["verdict"]["passed"]
+    ex, ey, _ = entry["steady_state"]["object_error"]
+    assert abs(ex) < 1e-3 and abs(ey) < 1e-3    # with the shipped arms e_y would be ~5 cm

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import yaml
 from mcap.records import Attachment
 
-from coop_model.parameters import CaseStudyParameters, ParameterError, node_sections
+from coop_model.parameters import CaseStudyParameters, ParameterError, node_sections, read_parameter_text
 
 from .errors import BagError
 
@@ -46,34 +46,13 @@ SOFTWARE_RECORD = "coop.software"
 CONTROLLER_NODE = "coop_controller"
 
 
-def _flatten(mapping: Mapping[Any, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested parameter mappings as dotted names (``arm.link_lengths``), as ROS 2 does."""
-    flat: dict[str, Any] = {}
-    for key, value in mapping.items():
-        if isinstance(value, Mapping):
-            flat.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            flat[f"{prefix}{key}"] = value
-    return flat
-
-
 def parse_parameters(text: str, source: str) -> dict[str, dict[str, Any]]:
     """{section: flattened parameters} of a ROS 2 parameter file's text; BagError naming
     ``source`` unless it is YAML mapping sections to ``ros__parameters`` mappings."""
     try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise BagError(f"{source}: not valid YAML ({first})") from None
-    if not isinstance(document, Mapping):
-        raise BagError(f"{source}: expected a mapping of node sections, "
-                       f"got {type(document).__name__}")
-    sections: dict[str, dict[str, Any]] = {}
-    for section, body in document.items():
-        if not isinstance(body, Mapping) or not isinstance(body.get("ros__parameters"), Mapping):
-            raise BagError(f"{source}: section '{section}' has no 'ros__parameters' mapping")
-        sections[str(section)] = _flatten(body["ros__parameters"])
-    return sections
+        return read_parameter_text(text, source)
+    except ParameterError as exc:
+        raise BagError(str(exc)) from None
 
 
 def controller_parameters(sections: Mapping[str, Mapping[str, Any]],

@@ -23,6 +23,7 @@ __all__ = [
     "ParameterError",
     "load_parameter_file",
     "read_parameter_document",
+    "read_parameter_text",
     "check_parameter_file",
     "node_sections",
     "split_ros_arguments",
@@ -55,28 +56,38 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def read_parameter_document(path: str | Path) -> dict[str, dict[str, Any]]:
     """Every section of a ROS 2 parameter file, flattened: {section: {name: value}}.
 
-    A missing or unreadable file, a file that is not a mapping of sections, or a
-    section without a ``ros__parameters`` mapping is a ParameterError naming the file.
+    A missing or unreadable file is a ParameterError naming it; its text as
+    :func:`read_parameter_text`.
     """
     path = Path(path)
     try:
-        document = yaml.safe_load(path.read_text())
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParameterError(f"parameter file {path}: cannot read it ({exc.strerror})") from exc
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError:
+        raise ParameterError(f"parameter file {path}: not valid YAML (not UTF-8 text)") from None
+    return read_parameter_text(text, f"parameter file {path}")
+
+
+def read_parameter_text(text: str, source: str) -> dict[str, dict[str, Any]]:
+    """The sections of a parameter file's text, flattened; a ParameterError naming
+    ``source`` unless it is YAML mapping sections to ``ros__parameters`` mappings (and
+    nothing else)."""
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ParameterError(f"parameter file {path}: not valid YAML ({first})") from exc
+        raise ParameterError(f"{source}: not valid YAML ({first})") from exc
     if not isinstance(document, Mapping):
-        raise ParameterError(f"parameter file {path}: expected a mapping of node sections, "
+        raise ParameterError(f"{source}: expected a mapping of node sections, "
                              f"got {type(document).__name__}")
     sections: dict[str, dict[str, Any]] = {}
     for section, body in document.items():
         if not isinstance(body, Mapping) or not isinstance(body.get("ros__parameters"), Mapping):
-            raise ParameterError(f"parameter file {path}: section '{section}' has no "
-                                 f"'ros__parameters' mapping")
+            raise ParameterError(f"{source}: section '{section}' has no 'ros__parameters' mapping")
         extra = sorted(str(k) for k in body if k != "ros__parameters")
         if extra:
-            raise ParameterError(f"parameter file {path}: section '{section}' holds "
+            raise ParameterError(f"{source}: section '{section}' holds "
                                  f"{', '.join(map(repr, extra))} beside 'ros__parameters'")
         sections[str(section)] = _flatten(body["ros__parameters"])
     return sections

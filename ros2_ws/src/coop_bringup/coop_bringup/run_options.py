@@ -1,0 +1,138 @@
+"""What ``case_study`` runs and how a run is judged: validated options (nothing is
+started or written while they are checked) and the verdict of a finished run
+(:mod:`coop_model.verdict`)."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coop_model import schema
+from coop_model.parameters import (CaseStudyParameters, ParameterError, check_parameter_file,
+                                   load_parameter_file)
+from coop_model.verdict import RunFacts, Verdict, VerdictThresholds, judge
+
+__all__ = ["NODES", "RunOptions", "reference_sample", "run_verdict"]
+
+NODES = ("coop_sim", "coop_ik", "coop_controller")
+
+
+def _finite(value: float, option: str, low: float, high: float, *, strict_low: bool = True) -> float:
+    if not math.isfinite(value) or value < low or (strict_low and value == low) or value > high:
+        bound = "(" if strict_low else "["
+        raise ParameterError(f"{option} must lie in {bound}{low:g}, {high:g}], got {value}")
+    return value
+
+
+class RunOptions:
+    """What to run: validated command-line options (nothing is started or written
+    here; a bad option or parameter file is a ParameterError naming it)."""
+
+    def __init__(self, law: str, duration: float, true_radius: float | None, params: Path | None,
+                 switch_at: float | None, switch_to: str | None, record: Path | None,
+                 thresholds: VerdictThresholds = VerdictThresholds()) -> None:
+        from coop_control.laws import available_laws
+        from coop_ros.parameters import check_values
+        laws = available_laws()
+        for name in (law, switch_to):
+            if name is not None and name not in laws:
+                raise ParameterError(f"unknown law {name!r}; known: {', '.join(sorted(laws))}")
+        _finite(duration, "--duration", 0.0, 1e6)
+        if (switch_at is None) != (switch_to is None):
+            raise ParameterError("--switch-at and --switch-to go together")
+        if switch_at is not None:
+            _finite(switch_at, "--switch-at", 0.0, duration, strict_low=False)
+        if true_radius is not None:
+            _finite(true_radius, "--true-radius", 0.0, 10.0)
+        self.user_file = Path(params) if params else None
+        user: dict[str, dict[str, Any]] = {node: {} for node in NODES}
+        if self.user_file is not None:
+            check_parameter_file(self.user_file)     # unknown sections or keys: refused
+            # read every section once: a broken file is an error before anything starts
+            user = {node: load_parameter_file(self.user_file, node) for node in NODES}
+            for node in NODES:
+                check_values(node, user[node], f"parameter file {self.user_file}")
+        #: the user's file's values per node (empty without --params), and in force
+        self.file_values = user
+        self.values = {node: {**schema.defaults(node), **user[node]} for node in NODES}
+        self.nominal = CaseStudyParameters.from_parameters(self.values["coop_controller"])
+        motion = self.values["coop_ik"]["motion_duration"]
+        self.law, self.duration, self.switch_at, self.switch_to = law, duration, switch_at, switch_to
+        self.record = Path(record) if record else None
+        self.thresholds = thresholds
+        self.sim = {"duration": duration, **({"true_radius": true_radius} if true_radius else {})}
+        self.ik = {"motion_hold": max(0.0, duration - motion)}
+        self.controller = {"control_law": law}
+
+    @property
+    def switches(self) -> list[tuple[float, str]]:
+        return [] if self.switch_at is None else [(self.switch_at, self.switch_to)]
+
+    @property
+    def label(self) -> str:
+        """The run's name: the law, or ``law->other@T s`` for a switch."""
+        if self.switch_at is None:
+            return self.law
+        return f"{self.law}->{self.switch_to}@{self.switch_at:.3f}s"
+
+    def recorded_data(self) -> dict[str, str]:
+        """What a bag of this run carries besides its law (``coop_bag analyze`` reads it)."""
+        from coop_bag.metadata import DURATION_KEY, SWITCHES_KEY
+        data = {DURATION_KEY: repr(self.duration)}
+        if self.switches:
+            data[SWITCHES_KEY] = json.dumps([[t, law] for t, law in self.switches])
+        return data
+
+    def node_values(self, node: str) -> dict[str, Any]:
+        """Every parameter of ``node`` in force for this run (shipped defaults, the
+        user's file, the runner's own settings)."""
+        extra = {"coop_sim": self.sim, "coop_ik": self.ik, "coop_controller": self.controller}[node]
+        return {**self.values[node], **extra}
+
+    def parameters_yaml(self) -> str:
+        """The run's resolved parameters as a parameter file (its bag carries them)."""
+        from coop_bag.provenance import parameter_file_text
+        shared = {p.name: self.values["coop_controller"][p.name] for p in schema.SHARED}
+        return parameter_file_text({"/**": shared, **{
+            node: {k: v for k, v in self.node_values(node).items() if k not in shared}
+            for node in NODES}})
+
+    def overrides(self, node: str, extra: dict[str, Any]) -> dict[str, Any]:
+        """The user's parameter file section for ``node`` (if one was given) under ``extra``."""
+        return {**self.file_values[node], **extra}
+
+
+def reference_sample(msg: Any, stamp_ns: int) -> np.ndarray:
+    """q_d of a ``joint_reference`` message for a state stamped ``stamp_ns``: the
+    controller's rule (the sample round((t - t0) / dt), held outside the plan)."""
+    offsets = [p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec for p in msg.points]
+    t0 = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + offsets[0]
+    dt = (offsets[1] - offsets[0]) if len(offsets) > 1 else 1
+    k = min(max(int(round((stamp_ns - t0) / dt)), 0), len(offsets) - 1)
+    return np.array(msg.points[k].positions, dtype=float)
+
+
+def run_verdict(options: RunOptions, summary: dict[str, Any], reference: Any | None) -> Verdict:
+    """Judge a finished run from the simulator's final report (``summary``) and the
+    IK's reference: the object error is the final one, x_d(t_end) - x(t_end), x_d the
+    nominal kinematics of the reference (as ``coop_bag analyze`` takes it, which
+    judges a bag by the mean over its last 0.2 s instead)."""
+    from coop_bag.analysis import desired_object_pose, wrap
+    from coop_model import CooperativeModel
+    pose = summary.get("object_pose")
+    error = None
+    if pose is not None and reference is not None and reference.points:
+        q_d = reference_sample(reference, int(round(summary["simulated_s"] * 1e9)))
+        desired = desired_object_pose(q_d[None, :], CooperativeModel.from_parameters(options.nominal))[0]
+        error = desired - np.asarray(pose, dtype=float)
+        error[2] = float(wrap(error[2]))
+    finite = bool(np.all(np.isfinite(pose))) if pose is not None else True
+    facts = RunFacts(requested_duration=options.duration, simulated_s=summary["simulated_s"],
+                     steady_object_error=None if error is None else error.tolist(),
+                     missed_commands=int(summary.get("missed_commands", 0)),
+                     saturation_steps=int(summary.get("saturation_steps", 0)),
+                     diverged=bool(summary.get("diverged", False)), finite=finite)
+    return judge(facts, options.thresholds)

@@ -1,0 +1,242 @@
+"""Running the case study through the ROS 2 graph: all nodes in this process
+(:func:`run_in_process`) or one OS process per node, started as a user would
+(:func:`run_in_processes`).  Both return the simulator's final report and the run's
+verdict."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from .processes import stop_processes
+from .run_options import RunOptions, run_verdict
+
+__all__ = ["run_in_process", "run_in_processes", "STALL_TIMEOUT"]
+
+#: wall seconds without a simulated step before a --processes run is declared stalled
+STALL_TIMEOUT = 60.0
+
+
+def _progress(total: float, label: str) -> Callable[[float], None]:
+    """A tqdm bar over simulated time on a terminal; nothing otherwise."""
+    if not sys.stderr.isatty():
+        return lambda t: None
+    from tqdm import tqdm
+    bar = tqdm(total=round(total, 3), desc=label, unit="sim s", leave=True,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}]")
+
+    def update(t: float) -> None:
+        bar.n = round(min(t, total), 3)
+        bar.refresh()
+        if t >= total - 1e-9:
+            bar.close()
+    return update
+
+
+class _ReferenceListener:
+    """A node keeping the newest ``joint_reference`` (for the verdict)."""
+
+    def __init__(self, context=None) -> None:
+        from rclpy.node import Node
+        from trajectory_msgs.msg import JointTrajectory
+
+        from coop_ros.topics import JOINT_REFERENCE, REFERENCE_QOS
+        self.latest = None
+        self.node = Node("case_study_reference_listener", context=context,
+                         start_parameter_services=False)
+        self.node.create_subscription(JointTrajectory, JOINT_REFERENCE,
+                                      lambda msg: setattr(self, "latest", msg), REFERENCE_QOS)
+
+
+def _sim_summary(sim_node: Any, wall: float) -> dict[str, Any]:
+    """The in-process simulator's final report, as its diagnostics carry it."""
+    return {"missed_commands": sim_node.missed_commands,
+            "rejected_commands": sum(sim_node.rejected_commands.values()),
+            "saturation_steps": sim_node.saturation_steps,
+            "diverged": sim_node.diverged,
+            "object_pose": sim_node.simulator.state.object_pose.tolist(),
+            "simulated_s": sim_node.simulator.t, "wall_s": wall}
+
+
+def run_in_process(options: RunOptions, record: Path | None = None) -> dict[str, Any]:
+    """All nodes in this process; returns a summary (the simulator's final report,
+    wall time, the verdict, and the messages recorded per topic when recording into
+    ``record``, default ``options.record``)."""
+    from .graph import InProcessGraph
+    record = record or options.record
+    recorders = []
+    listener: list[_ReferenceListener] = []
+
+    def recorder(context):
+        from coop_bag.recorder import Recorder
+        recorders.append(Recorder(record, law=options.law, custom_data=options.recorded_data(),
+                                  parameters_yaml=options.parameters_yaml(), use_sim_time=True,
+                                  context=context))
+        return recorders[-1]
+
+    def reference_listener(context):
+        listener.append(_ReferenceListener(context))
+        return listener[-1].node
+
+    graph = InProcessGraph(law=options.law, duration=options.duration,
+                           sim=options.overrides("coop_sim", options.sim),
+                           ik=options.overrides("coop_ik", options.ik),
+                           controller=options.overrides("coop_controller", options.controller),
+                           extra_nodes=[reference_listener] + ([recorder] if record else []))
+    try:
+        started = time.monotonic()
+        graph.run(options.switches, progress=_progress(options.duration, options.label))
+        summary = _sim_summary(graph.sim_node, time.monotonic() - started)
+        for rec in recorders:
+            rec.close()
+            if rec.error is not None:
+                raise RuntimeError(f"recording failed: {rec.error}")
+            summary["recorded"] = rec.message_counts()
+        summary["verdict"] = run_verdict(options, summary, listener[0].latest)
+    finally:
+        graph.close()
+    return summary
+
+
+def _ros_args(params: dict[str, Any], params_file: Path | None) -> list[str]:
+    args = ["--ros-args"]
+    if params_file is not None:
+        args += ["--params-file", str(params_file)]
+    for name, value in params.items():
+        text = str(value).lower() if isinstance(value, bool) else repr(value)
+        args += ["-p", f"{name}:={text}"]
+    return args
+
+
+def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[str, Any]:
+    """One OS process per node (the installed executables); this process drives them
+    through their services and parameters, as a user with ``ros2`` would.  Returns
+    the summary of :func:`run_in_process`."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory
+
+    from coop_ros.runtime import make_executor
+    from coop_ros.topics import JOINT_REFERENCE, REFERENCE_QOS
+
+    bindir = Path(sys.executable).parent
+    record = record or options.record
+    user_file = options.user_file
+    commands = {
+        "coop_ik": ["ik_node", {"use_sim_time": True, **options.ik}],
+        "coop_controller": ["controller_node", dict(options.controller)],
+        "coop_sim": ["sim_node", {"autostart": False, **options.sim}],
+    }
+    if record:
+        commands["coop_recorder"] = ["coop_bag", {}]
+    processes: dict[str, subprocess.Popen] = {}
+    scratch = tempfile.TemporaryDirectory(prefix="case_study-")   # the recorder's parameter file
+    context = Context()
+    rclpy.init(context=context)
+    node = Node("case_study_runner", context=context)
+    executor = make_executor(context)
+    executor.add_node(node)
+    clock = {"t": 0.0}
+    node.create_subscription(Clock, "clock", lambda m: clock.__setitem__(
+        "t", m.clock.sec + 1e-9 * m.clock.nanosec), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    simulator: dict[str, str] = {}      # the simulator's latest diagnostics values
+    references: list = []               # the IK's plan is out (the controller latches it too)
+    node.create_subscription(JointTrajectory, JOINT_REFERENCE, references.append, REFERENCE_QOS)
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == "coop_sim":
+                simulator.update({kv.key: kv.value for kv in status.values})
+    node.create_subscription(DiagnosticArray, "diagnostics", on_diagnostics,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+
+    def wait(future, what: str, timeout: float = 30.0):
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{what}: no answer after {timeout} s")
+            executor.spin_once(timeout_sec=0.05)
+        return future.result()
+
+    try:
+        for name, (exe, params) in commands.items():
+            if exe == "coop_bag":
+                resolved = Path(scratch.name) / "parameters.yaml"
+                resolved.write_text(options.parameters_yaml(), encoding="utf-8")
+                argv = [str(bindir / exe), "record", "--output", str(record), "--law", options.law,
+                        "--duration", repr(options.duration), "--params-file", str(resolved)]
+                for at, law in options.switches:
+                    argv += ["--switch-at", repr(at), "--switch-to", law]
+            else:
+                argv = [str(bindir / exe)] + _ros_args(params, user_file)
+            processes[name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+        start = node.create_client(Trigger, "/coop_sim/start")
+        deadline = time.monotonic() + 60.0
+        while not (start.service_is_ready() and node.count_subscribers("/effort_commands") >= 1
+                   and node.count_publishers("/effort_commands") >= 1 and references
+                   and (not record or node.count_subscribers("/joint_states") >= 2)):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the nodes did not come up (with the IK's reference) within 60 s")
+            for name, process in processes.items():
+                if process.poll() is not None:
+                    raise RuntimeError(f"{name} exited with code {process.returncode} at start")
+            executor.spin_once(timeout_sec=0.05)
+        time.sleep(1.0)  # let the controller latch the reference and discovery settle
+        started = time.monotonic()
+        wait(start.call_async(Trigger.Request()), "starting the simulator")
+        progress = _progress(options.duration, options.label)
+        pending = list(options.switches)
+        setter = node.create_client(SetParameters, "/coop_controller/set_parameters")
+        moved = (clock["t"], time.monotonic())
+        while clock["t"] < options.duration - 1e-9 and simulator.get("diverged") != "true":
+            executor.spin_once(timeout_sec=0.05)
+            progress(clock["t"])
+            if clock["t"] != moved[0]:
+                moved = (clock["t"], time.monotonic())
+            elif time.monotonic() - moved[1] > STALL_TIMEOUT:
+                raise RuntimeError(f"the simulation stalled at t = {clock['t']:.3f} s: no step "
+                                   f"for {STALL_TIMEOUT:.0f} s")
+            if pending and clock["t"] >= pending[0][0]:
+                _, law = pending.pop(0)
+                value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=law)
+                request = SetParameters.Request(parameters=[ParameterMsg(name="control_law", value=value)])
+                result = wait(setter.call_async(request), "switching the law").results[0]
+                if not result.successful:
+                    raise RuntimeError(f"law switch rejected: {result.reason}")
+            for name, process in processes.items():
+                if process.poll() is not None and simulator.get("diverged") != "true":
+                    raise RuntimeError(f"{name} exited with code {process.returncode} during the run")
+        wall = time.monotonic() - started
+        progress(options.duration)
+        # the simulator's final diagnostics (sent with its last step)
+        deadline = time.monotonic() + 5.0
+        while simulator.get("finished") != "true" and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if simulator.get("finished") != "true":
+            raise RuntimeError("the simulator's final diagnostics did not arrive")
+        summary = {"simulated_s": float(simulator.get("simulated_time", clock["t"])), "wall_s": wall,
+                   "missed_commands": int(simulator["missed_commands"]),
+                   "rejected_commands": sum(int(v) for k, v in simulator.items()
+                                            if k.startswith("rejected_") and v.isdigit()),
+                   "saturation_steps": int(simulator.get("saturation_steps", 0)),
+                   "diverged": simulator.get("diverged") == "true",
+                   "object_pose": [float(v) for v in simulator["object_pose"].split()]}
+        summary["verdict"] = run_verdict(options, summary, references[-1] if references else None)
+        return summary
+    finally:
+        stop_processes(processes.values(), timeout=15.0)
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        scratch.cleanup()
