@@ -1,6 +1,6 @@
 """Physics benchmark (issue 2): our closed-chain simulator against MuJoCo.
 
-Both simulators hold the same system (case-study.md sections 1, 5, 6): two planar
+Both simulators hold the same system (docs/theory.md §1, 4, 13): two planar
 3R arms in the vertical x-y plane (gravity -y) tightly grasping the true disk
 (radius 0.105).  In MuJoCo the disk is a planar body (slide x, slide y, hinge z)
 welded to each tip at the true grasp frames (d_1 = (-r, 0), alpha_1 = 0;

@@ -1,5 +1,5 @@
 """Test-session isolation: every pytest run gets its own ROS 2 domain on localhost only,
-set before any test imports rclpy (architecture.md, Environment)."""
+set before any test imports rclpy (docs/architecture.md, Environment)."""
 import os
 import random
 
@@ -12,7 +12,7 @@ import pytest  # noqa: E402  (after the environment is set)
 
 @pytest.fixture(scope="module")
 def params():
-    """The project's shared parameters (case-study.md)."""
+    """The project's shared parameters (docs/theory.md)."""
     from coop_model import CaseStudyParameters
     from coop_bringup.config import parameter_file as default_parameter_file
     return CaseStudyParameters.from_file(default_parameter_file())

@@ -8,8 +8,8 @@ import json
 
 import pytest
 from coop_bringup import sweep
-from coop_bringup.sweep import (CSV_FIELDS, SweepError, SweepGrid, internal_force_slopes,
-                                main_sweep, run_sweep)
+from coop_bringup.sweep import CSV_FIELDS, SweepError, SweepGrid, internal_force_slopes, run_sweep
+from coop_bringup.sweep_cli import main_sweep
 from coop_control.laws import available_laws
 from coop_bringup.config import parameter_file as default_parameter_file
 
@@ -112,7 +112,7 @@ def test_cli_runs_a_grid_quietly_when_not_on_a_terminal(tmp_path, capsys):
 
 def test_coop_sweep_console_script_is_declared():
     scripts = importlib.metadata.entry_points(group="console_scripts", name="coop_sweep")
-    assert [ep.value for ep in scripts] == ["coop_bringup.sweep:main"]
+    assert [ep.value for ep in scripts] == ["coop_bringup.sweep_cli:main"]
 
 
 def test_slope_is_fitted_on_stable_points_near_zero_radius_error():

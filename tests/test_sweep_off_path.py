@@ -9,8 +9,8 @@ import json
 
 import pytest
 from coop_bringup.case_study import main as case_study_main
-from coop_bringup.sweep import (MARKER, SCALABLE_GAINS, SweepError, SweepGrid, main_sweep,
-                                run_sweep)
+from coop_bringup.sweep import MARKER, SCALABLE_GAINS, SweepError, SweepGrid, run_sweep
+from coop_bringup.sweep_cli import main_sweep
 from coop_bringup.sweep_point import scale_gains
 from coop_bringup import sweep
 from coop_bringup.config import parameter_file as default_parameter_file

@@ -22,7 +22,7 @@ setup(
     entry_points={
         'console_scripts': [
             'case_study = coop_bringup.case_study:main',
-            'coop_sweep = coop_bringup.sweep:main',
+            'coop_sweep = coop_bringup.sweep_cli:main',
         ],
     },
 )

@@ -1,4 +1,4 @@
-"""The case-study metrics on plain arrays (case-study.md sections 5 and 7).
+"""The case-study metrics on plain arrays (docs/theory.md §13).
 
 - Object location error: desired minus measured object pose, e = x_d - x (the sign of
   the controller's r), yaw wrapped to [-pi, pi).  The desired pose is the NOMINAL
@@ -38,7 +38,7 @@ __all__ = ["nominal_model", "desired_object_pose", "object_error", "steady_state
            "metrics_from_series", "metrics_document", "switch_metrics", "analyze",
            "model_warning", "STEADY_WINDOW", "RECORDED_MODEL", "DEFAULT_MODEL", "wrap"]
 
-#: "steady state means the mean over the last 0.2 s" (case-study.md section 5).
+#: "steady state means the mean over the last 0.2 s" (docs/theory.md §13).
 STEADY_WINDOW = 0.2
 _EPS = 1e-9
 #: metrics.json ``model`` of a run: from its bag's parameters, or the project's default

@@ -1,4 +1,4 @@
-"""The topic contract of the cooperative graph (architecture.md): names, types, QoS.
+"""The topic contract of the cooperative graph (docs/architecture.md): names, types, QoS.
 
 The recorder subscribes to these from the start (no discovery race for the first
 messages); any other topic seen in the graph is added when it appears.
@@ -6,6 +6,8 @@ messages); any other topic seen in the graph is added when it appears.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from coop_ros import topics
 
 from .errors import BagError
 
@@ -22,19 +24,18 @@ class GraphTopic:
 
 
 GRAPH_TOPICS: tuple[GraphTopic, ...] = (
-    GraphTopic("/joint_states", "sensor_msgs/msg/JointState"),
-    GraphTopic("/effort_commands", "sensor_msgs/msg/JointState"),
-    GraphTopic("/joint_reference", "trajectory_msgs/msg/JointTrajectory", transient_local=True),
-    GraphTopic("/object/pose", "geometry_msgs/msg/PoseStamped"),
-    GraphTopic("/object/twist", "geometry_msgs/msg/TwistStamped"),
-    GraphTopic("/object/goal", "geometry_msgs/msg/PoseStamped"),
-    GraphTopic("/arm1/tip_wrench", "geometry_msgs/msg/WrenchStamped"),
-    GraphTopic("/arm2/tip_wrench", "geometry_msgs/msg/WrenchStamped"),
-    GraphTopic("/object/internal_wrench", "geometry_msgs/msg/WrenchStamped"),
-    GraphTopic("/controller/object_space_error", "geometry_msgs/msg/Vector3Stamped"),
-    GraphTopic("/clock", "rosgraph_msgs/msg/Clock"),
-    GraphTopic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
-    GraphTopic("/scene/markers", "visualization_msgs/msg/MarkerArray"),
+    GraphTopic("/" + topics.JOINT_STATES, "sensor_msgs/msg/JointState"),
+    GraphTopic("/" + topics.EFFORT_COMMANDS, "sensor_msgs/msg/JointState"),
+    GraphTopic("/" + topics.JOINT_REFERENCE, "trajectory_msgs/msg/JointTrajectory", transient_local=True),
+    GraphTopic("/" + topics.OBJECT_POSE, "geometry_msgs/msg/PoseStamped"),
+    GraphTopic("/" + topics.OBJECT_TWIST, "geometry_msgs/msg/TwistStamped"),
+    GraphTopic("/" + topics.OBJECT_GOAL, "geometry_msgs/msg/PoseStamped"),
+    *(GraphTopic("/" + name, "geometry_msgs/msg/WrenchStamped") for name in topics.TIP_WRENCHES),
+    GraphTopic("/" + topics.INTERNAL_WRENCH, "geometry_msgs/msg/WrenchStamped"),
+    GraphTopic("/" + topics.OBJECT_SPACE_ERROR, "geometry_msgs/msg/Vector3Stamped"),
+    GraphTopic("/" + topics.CLOCK, "rosgraph_msgs/msg/Clock"),
+    GraphTopic("/" + topics.DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray"),
+    GraphTopic("/" + topics.SCENE_MARKERS, "visualization_msgs/msg/MarkerArray"),
 )
 
 

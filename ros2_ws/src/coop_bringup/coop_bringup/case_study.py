@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``case_study`` (``ros2 run coop_bringup case_study``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["sweep"]:
-        from .sweep import main_sweep
+        from .sweep_cli import main_sweep
         return main_sweep(argv[1:])
     args = _parser().parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

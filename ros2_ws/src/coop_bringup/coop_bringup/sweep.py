@@ -42,8 +42,6 @@ status stops the sweep.
 """
 from __future__ import annotations
 
-import argparse
-import csv
 import dataclasses
 import difflib
 import hashlib
@@ -57,7 +55,7 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, NoReturn, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -67,12 +65,13 @@ from coop_model.verdict import VerdictThresholds
 
 from .closed_loop import CaseStudyTask
 from .config import parameter_file
+from .sweep_outputs import internal_force_slopes, replace_file, write_csv, write_plots
 from .sweep_point import (CSV_FIELDS, FAILED_STATUSES, STATUSES, STEADY_SPAN, blank_row,
                           effort_limit, point_setup, run_point)
 
 __all__ = ["SWEEP_VERSION", "CSV_FIELDS", "SCALABLE_GAINS", "MARKER", "SweepError",
            "SweepGrid", "SweepResult", "parameters_hash", "run_point", "run_sweep",
-           "internal_force_slopes", "write_csv", "write_plots", "main_sweep", "main"]
+           "internal_force_slopes", "write_csv", "write_plots"]
 
 #: Bumped when the meaning of a row changes (invalidates every cache).
 SWEEP_VERSION = 2
@@ -96,8 +95,6 @@ MAX_RANGE_POINTS = 10_000
 MARKER = ".coop_sweep"
 OUTPUT_FILES = ("sweep.csv", "summary.json", "internal_force.png", "object_error.png")
 
-#: Smallest internal force drawn on the log-scale plot (a perfect model gives ~1e-12 N).
-LOG_FLOOR = 1e-5
 
 
 class SweepError(RuntimeError):
@@ -242,7 +239,7 @@ def _validate_grid(grid: SweepGrid, nominal_radius: float) -> None:
                          f"at most {MAX_GRID_POINTS} are allowed")
 
 
-def _default_jobs() -> int:
+def default_jobs() -> int:
     """``os.cpu_count()``, at most :data:`MAX_JOBS`."""
     return min(os.cpu_count() or 1, MAX_JOBS)
 
@@ -359,7 +356,7 @@ def run_sweep(grid: SweepGrid, out_dir: str | Path, *, params_file: str | Path |
         raise SweepError("--out is empty: name the output directory")
     out_dir = Path(out_dir)
     params_file = Path(params_file or parameter_file())
-    jobs = _default_jobs() if jobs is None else jobs
+    jobs = default_jobs() if jobs is None else jobs
     params = _load_parameters(params_file)
     _validate_grid(grid, params.object.radius)
     _validate_jobs(jobs)
@@ -387,7 +384,7 @@ def _write_outputs(result: SweepResult, out_dir: Path, header: dict[str, Any],
                    internal_force_slope_N_per_mm=internal_force_slopes(result.rows))
     try:
         result.csv_path = write_csv(result.rows, out_dir / "sweep.csv")
-        result.summary_path = _replace(out_dir / "summary.json", lambda tmp: tmp.write_text(
+        result.summary_path = replace_file(out_dir / "summary.json", lambda tmp: tmp.write_text(
             json.dumps(summary, indent=2) + "\n"))
         if plots:
             result.plots = write_plots(result.rows, out_dir)
@@ -409,7 +406,7 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
         rows[point] = row
         if row["status"] != "error":           # deterministic outcomes are cached
             path = out_dir / "cache" / _cache_name(*point, digest)
-            _replace(path, lambda tmp: tmp.write_text(json.dumps(row, sort_keys=True)))
+            replace_file(path, lambda tmp: tmp.write_text(json.dumps(row, sort_keys=True)))
         if bar is not None:
             bar.update(1)
 
@@ -438,246 +435,3 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
     finally:
         if bar is not None:
             bar.close()
-
-
-# -- outputs -------------------------------------------------------------------------------
-
-def _replace(path: Path, write: Callable[[Path], Any]) -> Path:
-    """Write ``path`` whole: ``write`` a hidden file beside it, then rename it into place
-    (a link at ``path`` is replaced, never followed)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-    return path
-
-
-def write_csv(rows: Iterable[dict[str, Any]], path: Path) -> Path:
-    """The rows as CSV with the :data:`CSV_FIELDS` header."""
-    def write(tmp: Path) -> None:
-        with tmp.open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")
-            writer.writeheader()
-            for row in rows:
-                writer.writerow(row)
-    return _replace(Path(path), write)
-
-
-def _number(value) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _curves(rows, column: str):
-    """{(law, scale): (radius errors, values)} of the rows that ran, finite values only."""
-    curves: dict[tuple[str, float], list[tuple[float, float]]] = {}
-    for row in rows:
-        value = _number(row.get(column))
-        key = (row["law"], float(row["gain_scale"]))
-        curves.setdefault(key, [])
-        if row.get("status") in ("ok", "unsettled", "failed") and math.isfinite(value):
-            curves[key].append((float(row["radius_error_mm"]), value))
-    return {k: tuple(np.array(v).T) if v else (np.array([]), np.array([]))
-            for k, v in curves.items()}
-
-
-def internal_force_slopes(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Slope of the steady-state internal normal force (along the grasp axis) with
-    respect to the radius error near zero error, N/mm: a least-squares line through
-    the stable points with |radius error| <= 2.5 mm (or, on a coarser grid, the two
-    stable points nearest zero), per law and gain scale ({law: {scale: slope}}; NaN
-    with fewer than two stable points)."""
-    out: dict[str, dict[str, float]] = {}
-    for (law, scale), (dr, value) in sorted(_curves(rows, "internal_force_normal").items()):
-        stable = {(float(r["radius_error_mm"])) for r in rows
-                  if r["law"] == law and float(r["gain_scale"]) == scale and r.get("stable")
-                  in (True, "True", "true")}
-        candidates = sorted(((d, v) for d, v in zip(dr, value) if d in stable),
-                            key=lambda pair: abs(pair[0]))
-        keep = [(d, v) for d, v in candidates if abs(d) <= 2.5 + 1e-9]
-        if len({d for d, _ in keep}) < 2:
-            keep = candidates[:2]                 # a coarse grid: the two nearest zero
-        slope = math.nan
-        if len({d for d, _ in keep}) >= 2:
-            x, y = np.array(keep).T
-            slope = float(np.polyfit(x, y, 1)[0])
-        out.setdefault(law, {})[f"{scale:g}"] = slope
-    return out
-
-
-def write_plots(rows: Sequence[dict[str, Any]], out_dir: Path) -> tuple[Path, ...]:
-    """internal_force.png and object_error.png (matplotlib, Agg)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    out_dir = Path(out_dir)
-    laws = sorted({row["law"] for row in rows})
-    scales = sorted({float(row["gain_scale"]) for row in rows})
-    colours = {law: f"C{i % 10}" for i, law in enumerate(laws)}
-    styles = ["-", "--", ":", "-.", (0, (5, 1)), (0, (3, 1, 1, 1))]
-    style = {s: styles[i % len(styles)] for i, s in enumerate(scales)}
-    markers = {s: m for s, m in zip(scales, "os^vD<>")}
-
-    def draw(ax, column, scale_factor=1.0, log=False):
-        for (law, s), (dr, value) in sorted(_curves(rows, column).items()):
-            if dr.size == 0:
-                continue
-            order = np.argsort(dr)
-            y = np.maximum(np.abs(value[order]), LOG_FLOOR) if log else value[order] * scale_factor
-            ax.plot(dr[order], y, color=colours[law], linestyle=style[s],
-                    marker=markers.get(s, "o"), markersize=3, label=f"{law} (gains x{s:g})")
-        ax.grid(True, alpha=0.3)
-        if log:
-            ax.set_yscale("log")
-
-    def save(fig, name: str) -> Path:
-        path = _replace(out_dir / name, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
-        plt.close(fig)
-        return path
-
-    paths = []
-    fig, ax = plt.subplots(figsize=(8, 5))
-    draw(ax, "internal_force_norm", log=True)
-    ax.set_xlabel("object radius error (true - nominal) [mm]")
-    ax.set_ylabel(f"steady-state internal force |h_i,f| [N] (floor {LOG_FLOOR:g})")
-    ax.set_title("Internal force against the radius error (mean over the last 0.2 s)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(save(fig, "internal_force.png"))
-
-    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
-    for ax, column, label in zip(axes, ("object_error_x", "object_error_y", "object_error_yaw"),
-                                 ("x [mm]", "y [mm]", "yaw [mrad]")):
-        draw(ax, column, scale_factor=1e3)
-        ax.set_ylabel(f"object error {label}")
-    axes[0].set_title("Steady-state object error x_d - x against the radius error")
-    axes[-1].set_xlabel("object radius error (true - nominal) [mm]")
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(save(fig, "object_error.png"))
-    return tuple(paths)
-
-
-# -- command line --------------------------------------------------------------------------
-
-def _number_list(text: str) -> tuple[float, ...]:
-    """'a,b,c' or 'start:stop:step' (stop included)."""
-    text = text.strip()
-    try:
-        if ":" in text:
-            start, stop, step = (float(part) for part in text.split(":"))
-            if not all(map(math.isfinite, (start, stop, step))) or step <= 0.0 or stop < start:
-                raise ValueError
-            count = int(math.floor((stop - start) / step + 1e-9)) + 1
-            if count > MAX_RANGE_POINTS:
-                raise ValueError
-            return tuple(round(start + k * step, 9) for k in range(count))
-        values = tuple(float(part) for part in text.split(",") if part.strip())
-        if not all(map(math.isfinite, values)):
-            raise ValueError
-        return values
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a comma list of finite numbers or start:stop:step (finite, step > 0, at "
-            f"most {MAX_RANGE_POINTS} points), got {text!r}") from None
-
-
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(name.strip() for name in text.split(",") if name.strip())
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, its errors as a :class:`SweepError` (one line, no usage dump)."""
-
-    def error(self, message: str) -> NoReturn:
-        raise SweepError(f"{message} (see {self.prog} --help)")
-
-
-def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="coop_sweep",
-        description="Sweep the ROS-free case study over object-radius errors and gain "
-                    "scales for every control law; writes sweep.csv (one row per point, "
-                    "with its verdict), plots, summary.json and a per-point cache into "
-                    "--out (reruns reuse finished points).",
-        epilog="Every option is checked before anything runs or is written. Exit status: "
-               "0 when the sweep finished (failed points are rows: see the status and "
-               "verdict columns and the summary's failed count), 2 for a bad option or an "
-               "unusable --out (nothing written).")
-    parser.add_argument("--out", default="bags/sweep",
-                        help=f"output directory: new, empty, or an earlier sweep's (marked by "
-                             f"{MARKER}), which is resumed: its cache is reused and its "
-                             f"sweep.csv, summary.json and plots replaced. Any other existing "
-                             f"directory is refused and left untouched (default %(default)s)")
-    parser.add_argument("--laws", default=None,
-                        help="comma-separated law names (default: every available law)")
-    parser.add_argument("--radius-errors", type=_number_list, default=DEFAULT_RADIUS_ERRORS_MM,
-                        help=f"true minus nominal radius in mm: a,b,c or start:stop:step, each "
-                             f"in (-nominal radius, {MAX_RADIUS_ERROR_MM:g}] (default "
-                             f"-10:10:2.5)")
-    parser.add_argument("--gain-scales", type=_number_list, default=DEFAULT_GAIN_SCALES,
-                        help=f"gain scale factors, each in (0, {MAX_GAIN_SCALE:g}] "
-                             f"(default 0.5,1,2)")
-    parser.add_argument("--scaled-gains", default=",".join(DEFAULT_SCALED_GAINS),
-                        help=f"comma-separated gains the scale multiplies, of "
-                             f"{', '.join(SCALABLE_GAINS)} (default %(default)s)")
-    parser.add_argument("--duration", type=float, default=2.0,
-                        help=f"simulated seconds per run, in ({STEADY_SPAN:g}, "
-                             f"{MAX_DURATION:g}] (default %(default)s)")
-    parser.add_argument("--params", default=None, help="parameter file (default: the project's)")
-    parser.add_argument("--jobs", "-j", type=int, default=_default_jobs(),
-                        help=f"worker processes, 1..{MAX_JOBS} (default: os.cpu_count() = "
-                             f"%(default)s)")
-    parser.add_argument("--force", action="store_true",
-                        help="ignore the cache, recompute every point (the --out rules hold)")
-    parser.add_argument("--no-plots", action="store_true", help="write no plots")
-    bar = parser.add_mutually_exclusive_group()
-    bar.add_argument("--progress", dest="progress", action="store_true", default=None,
-                     help="always show a progress bar (default: on a terminal)")
-    bar.add_argument("--no-progress", dest="progress", action="store_false")
-    return parser
-
-
-def _grid(args: argparse.Namespace) -> SweepGrid:
-    from coop_control.laws import available_laws
-    laws = tuple(available_laws()) if args.laws is None else _names(args.laws)
-    return SweepGrid(laws, tuple(args.radius_errors), tuple(args.gain_scales), args.duration,
-                     _names(args.scaled_gains))
-
-
-def _report(result: SweepResult) -> None:
-    print(f"coop_sweep: {len(result.rows)} points ({result.computed} computed, "
-          f"{result.cached} from the cache): {result.count('ok')} ok, "
-          f"{result.count('unsettled')} unsettled, {result.failed} failed; "
-          f"wrote {result.csv_path}")
-    for law, slopes in internal_force_slopes(result.rows).items():
-        text = ", ".join(f"x{s}: {v:+.4g}" for s, v in slopes.items())
-        print(f"  internal force slope near zero radius error, {law}: {text} N/mm")
-    for row in result.rows:
-        if row["status"] != "ok":
-            print(f"  {row['status']}: {row['law']} dr={row['radius_error_mm']} mm "
-                  f"x{row['gain_scale']:g}: {row['message']}")
-
-
-def main_sweep(argv: Sequence[str] | None = None) -> int:
-    """The ``coop_sweep`` command (also ``case_study sweep``); returns the exit
-    status: 0 done (whatever the points' status), 2 bad option or output directory
-    (one line on stderr, nothing written)."""
-    try:
-        args = _parser().parse_args(argv)
-        result = run_sweep(_grid(args), args.out, params_file=args.params, jobs=args.jobs,
-                           progress=args.progress, force=args.force, plots=not args.no_plots)
-    except SweepError as exc:
-        print(f"coop_sweep: error: {exc}", file=sys.stderr)
-        return 2
-    _report(result)
-    return 0
-
-
-def main() -> None:
-    sys.exit(main_sweep(sys.argv[1:]))
-
-
-if __name__ == "__main__":
-    main()

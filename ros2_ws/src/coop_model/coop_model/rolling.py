@@ -9,7 +9,7 @@ __all__ = ["RollingSamples"]
 
 
 class RollingSamples:
-    """The last ``capacity`` values appended (a ring of floats, ~1 us per append)."""
+    """The last ``capacity`` values appended (a ring of floats: an append is one store)."""
 
     def __init__(self, capacity: int = 1000) -> None:
         if capacity < 1:
@@ -26,8 +26,8 @@ class RollingSamples:
 
     def percentiles(self, *q: float) -> tuple[float, ...]:
         """Nearest-rank percentiles (0-100) of the window: the smallest sample with at
-        least q % of the window at or below it; one partial sort (~10 us for 1000
-        samples, a tenth of ``np.percentile``'s cost).  ValueError when empty."""
+        least q % of the window at or below it; one partial sort (far cheaper than
+        ``np.percentile``).  ValueError when empty."""
         n = len(self)
         if n == 0:
             raise ValueError("no samples yet")
