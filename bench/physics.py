@@ -23,8 +23,9 @@ import time
 import mujoco
 import numpy as np
 
-from coop_model import CaseStudyParameters, CooperativeModel, QuinticSegment
 from coop_bringup.config import parameter_file as default_parameter_file
+from coop_model import CaseStudyParameters, CooperativeModel, QuinticSegment
+from coop_model.angles import wrap_angle
 from coop_model.parameters import load_parameter_file
 
 DT = 0.001
@@ -184,7 +185,7 @@ class Reference:
     def torque(self, k: int, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """tau = Kp (q_d - q) - Kd qd + tau_g(q), held over step k."""
         err = self.q_d[k] - q
-        err = (err + np.pi) % (2.0 * np.pi) - np.pi
+        err = wrap_angle(err)
         return self.kp * err - self.kd * qd + self.model.gravity_compensation(q)
 
 

@@ -94,7 +94,8 @@ def test_stacked_kernels_equal_the_per_arm_kinetostatics_bit_for_bit(model, para
     for j, (arm, qj) in enumerate(zip(model.arms, model.split(q))):
         tip = arm.forward_kinematics(qj)
         d, alpha = model.grasp_points[j], model.grasp_angles[j]
-        assert object_pose_through_arm(tip, d, alpha).tobytes() == model.object_poses(q)[j].tobytes()
+        seen = object_pose_through_arm(tip, d, alpha)
+        assert seen.tobytes() == model.object_poses(q)[j].tobytes()
         block = reported_jacobian(arm.jacobian(qj), tip, d, alpha)
         assert block.tobytes() == jac[3 * j:3 * j + 3, 3 * j:3 * j + 3].copy().tobytes()
         assert arm.gravity_torque(qj).tobytes() == model.arm_gravity(q)[3 * j:3 * j + 3].tobytes()
@@ -116,7 +117,8 @@ def test_kernel_arrays_need_arms_of_the_same_size(model):
 def test_the_simulator_reach_bound_is_links_plus_the_grasp_radius(model):
     arrays = model.kernel_arrays()
     for j in range(2):
-        assert closed_chain.object_reach(arrays, j) == float(np.sum(model.arms[j].lengths)) + model.radius
+        reach = float(np.sum(model.arms[j].lengths)) + model.radius
+        assert closed_chain.object_reach(arrays, j) == reach
 
 
 # -- reach check -------------------------------------------------------------------

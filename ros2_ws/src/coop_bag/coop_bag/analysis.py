@@ -24,6 +24,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from coop_model.angles import wrap_angle
+from coop_model.kinetostatics import absolute_relative
 from coop_model.parameters import CaseStudyParameters
 from coop_model.verdict import VerdictThresholds
 
@@ -36,7 +38,7 @@ from .verdicts import verdict_entry
 
 __all__ = ["nominal_model", "desired_object_pose", "object_error", "steady_state_mean",
            "metrics_from_series", "metrics_document", "switch_metrics", "analyze",
-           "model_warning", "STEADY_WINDOW", "RECORDED_MODEL", "DEFAULT_MODEL", "wrap"]
+           "model_warning", "STEADY_WINDOW", "RECORDED_MODEL", "DEFAULT_MODEL"]
 
 #: "steady state means the mean over the last 0.2 s" (docs/theory.md §13).
 STEADY_WINDOW = 0.2
@@ -66,11 +68,6 @@ def model_warning(document: dict[str, Any]) -> str | None:
             f"the run used the default parameters")
 
 
-def wrap(angle: np.ndarray | float) -> np.ndarray | float:
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def interpolate_reference(series: RunSeries, times: np.ndarray) -> np.ndarray:
     """q_d at ``times`` (linear per joint, held before the first / after the last point)."""
     ref_t, ref_q = series.reference_time, series.reference_positions
@@ -78,18 +75,15 @@ def interpolate_reference(series: RunSeries, times: np.ndarray) -> np.ndarray:
 
 
 def desired_object_pose(q_d: np.ndarray, model: Any) -> np.ndarray:
-    """Desired object pose (N, 3) from joint references (N, 6): mean of the two arms'
-    nominal object poses, yaw averaged as arm 1's yaw + half the wrapped difference."""
+    """Desired object pose (N, 3) from joint references (N, 6): the absolute pose x_a of
+    the two arms' nominal object poses (coop_model.kinetostatics.absolute_relative)."""
     out = np.empty((q_d.shape[0], 3))
     cache: dict[bytes, np.ndarray] = {}
     for i, q in enumerate(q_d):
         key = q.tobytes()
         pose = cache.get(key)
         if pose is None:
-            poses = model.object_poses(q)
-            pose = np.array([0.5 * (poses[0, 0] + poses[1, 0]), 0.5 * (poses[0, 1] + poses[1, 1]),
-                             poses[0, 2] + 0.5 * float(wrap(poses[1, 2] - poses[0, 2]))])
-            cache[key] = pose
+            pose = cache[key] = absolute_relative(model.object_poses(q))[0]
         out[i] = pose
     return out
 
@@ -99,7 +93,7 @@ def object_error(series: RunSeries, model: Any | None = None) -> np.ndarray:
     model = nominal_model() if model is None else model
     desired = desired_object_pose(interpolate_reference(series, series.pose_time), model)
     error = desired - series.pose
-    error[:, 2] = wrap(error[:, 2])
+    error[:, 2] = wrap_angle(error[:, 2])
     return error
 
 

@@ -120,7 +120,8 @@ def run_verdict(options: RunOptions, summary: dict[str, Any], reference: Any | N
     IK's reference: the object error is the final one, x_d(t_end) - x(t_end), x_d the
     nominal kinematics of the reference (as ``coop_bag analyze`` takes it, which
     judges a bag by the mean over its last 0.2 s instead)."""
-    from coop_bag.analysis import desired_object_pose, wrap
+    from coop_bag.analysis import desired_object_pose
+    from coop_model.angles import wrap_angle
     from coop_model import CooperativeModel
     pose = summary.get("object_pose")
     error = None
@@ -128,7 +129,7 @@ def run_verdict(options: RunOptions, summary: dict[str, Any], reference: Any | N
         q_d = reference_sample(reference, int(round(summary["simulated_s"] * 1e9)))
         desired = desired_object_pose(q_d[None, :], CooperativeModel.from_parameters(options.nominal))[0]
         error = desired - np.asarray(pose, dtype=float)
-        error[2] = float(wrap(error[2]))
+        error[2] = wrap_angle(float(error[2]))
     finite = bool(np.all(np.isfinite(pose))) if pose is not None else True
     facts = RunFacts(requested_duration=options.duration, simulated_s=summary["simulated_s"],
                      steady_object_error=None if error is None else error.tolist(),

@@ -82,7 +82,8 @@ def jacobian_dot_qd(arrays, q, qd):
         qj = q[j * n:(j + 1) * n]
         qdj = qd[j * n:(j + 1) * n]
         tip = forward_kinematics(arrays.bases[j], arrays.lengths[j], qj)
-        offset = object_pose_through_arm(tip, arrays.grasp_points[j], arrays.grasp_angles[j])[:2] - tip[:2]
+        pose = object_pose_through_arm(tip, arrays.grasp_points[j], arrays.grasp_angles[j])
+        offset = pose[:2] - tip[:2]
         omega = np.sum(qdj)
         acc = tip_jdot_qd(arrays.lengths[j], qj, qdj)
         acc[0] -= omega * omega * offset[0]
