@@ -172,7 +172,7 @@ def test_verdict_thresholds_are_validated_before_anything_is_written(bags, tmp_p
 
 def test_threshold_defaults_are_documented_in_help():
     text = " ".join(run_cli("analyze", "--help").stdout.split())
-    for words in ("--position-tolerance M largest steady object position error",
+    for words in ("--position-tolerance M largest object position error",
                   "(default 0.01)", "(default 0.02)", "--max-missed-commands N",
                   "--max-saturation-steps N"):
         assert words in text

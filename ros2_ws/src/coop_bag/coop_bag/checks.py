@@ -12,7 +12,7 @@ from .errors import BagError
 
 __all__ = ["Range", "CHUNK_SIZE", "CHUNK_INTERVAL", "FREE_BYTES", "QUEUE_DEPTH",
            "DISCOVERY_PERIOD", "RATE", "START_OFFSET", "START_DELAY", "TICK", "SECONDS",
-           "SWITCH_TIME", "TOLERANCE", "COUNT"]
+           "SWITCH_TIME", "COUNT"]
 
 
 def _text(bound: float) -> str:
@@ -73,6 +73,5 @@ TICK = Range(0.0, 1.0, open_low=True)
 #: durations [s] (a run's, a wall-clock stop), switch times [s]
 SECONDS = Range(0.0, open_low=True)
 SWITCH_TIME = Range(0.0)
-#: verdict thresholds: tolerances [m, rad] and counts
-TOLERANCE = Range(0.0)
+#: counts (e.g. of a bag's diagnostics)
 COUNT = Range(0, integer=True)

@@ -25,10 +25,10 @@ import threading
 import time
 from typing import Callable, NoReturn, Sequence
 
-from coop_model.verdict import VerdictThresholds
+from coop_model.verdict import add_threshold_arguments, thresholds_from_arguments
 
-from .checks import (CHUNK_INTERVAL, CHUNK_SIZE, COUNT, QUEUE_DEPTH, RATE, SECONDS,
-                     START_DELAY, START_OFFSET, SWITCH_TIME, TOLERANCE, Range)
+from .checks import (CHUNK_INTERVAL, CHUNK_SIZE, QUEUE_DEPTH, RATE, SECONDS, START_DELAY,
+                     START_OFFSET, SWITCH_TIME, Range)
 from .errors import BagError
 from .metadata import run_custom_data
 
@@ -108,29 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="wait this long [s] for subscribers before starting; "
                            f"{START_DELAY.describe()} (default %(default)s)")
 
-    defaults = VerdictThresholds()
     ana = sub.add_parser("analyze", help="metrics.json, report.md and figures from bags, "
                                          "with a verdict per run (exit 2 when one failed)")
     ana.add_argument("bags", nargs="+")
     ana.add_argument("--out", required=True, help="output directory")
     ana.add_argument("--no-figures", action="store_true")
-    verdict = ana.add_argument_group("verdict (a run beyond these limits fails: exit 2)")
-    verdict.add_argument("--position-tolerance", type=_number(TOLERANCE), metavar="M",
-                         default=defaults.position_tolerance,
-                         help="largest steady object position error |(e_x, e_y)| [m]; "
-                              f"{TOLERANCE.describe()} (default %(default)s)")
-    verdict.add_argument("--orientation-tolerance", type=_number(TOLERANCE), metavar="RAD",
-                         default=defaults.orientation_tolerance,
-                         help="largest steady |e_yaw| [rad]; "
-                              f"{TOLERANCE.describe()} (default %(default)s)")
-    verdict.add_argument("--max-missed-commands", type=_number(COUNT), metavar="N",
-                         default=defaults.max_missed_commands,
-                         help="states the simulator may step on its fallback; "
-                              f"{COUNT.describe()} (default %(default)s)")
-    verdict.add_argument("--max-saturation-steps", type=_number(COUNT), metavar="N",
-                         default=defaults.max_saturation_steps,
-                         help="steps that may ask for more than the effort limit; "
-                              f"{COUNT.describe()} (default %(default)s)")
+    add_threshold_arguments(ana)
 
     recover = sub.add_parser("recover", help="rewrite an unfinished bag into a complete one "
                                              "(marked coop.recovered)")
@@ -245,9 +228,10 @@ def _analyze(args: argparse.Namespace) -> int:
     from .analysis import analyze, model_warning
     from .verdicts import verdict_of
 
-    thresholds = VerdictThresholds(
-        position_tolerance=args.position_tolerance, orientation_tolerance=args.orientation_tolerance,
-        max_missed_commands=args.max_missed_commands, max_saturation_steps=args.max_saturation_steps)
+    try:
+        thresholds = thresholds_from_arguments(args)
+    except ValueError as exc:
+        raise BagError(str(exc)) from None
     document = analyze(args.bags, args.out, figures=not args.no_figures, thresholds=thresholds)
     warning = model_warning(document)
     if warning:

@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 from coop_model.parameters import ParameterError
-from coop_model.verdict import Verdict, VerdictThresholds
+from coop_model.verdict import Verdict, add_threshold_arguments, thresholds_from_arguments
 
 from . import outputs
 from .run_options import RunOptions
@@ -34,8 +34,15 @@ __all__ = ["main", "RunOptions", "run_in_process", "run_in_processes"]
 LAWS_HELP = "joint_space, object_space, or any installed plug-in law"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, its errors a ParameterError: one line, no usage dump, exit 1."""
+
+    def error(self, message: str):
+        raise ParameterError(f"{message} (see {self.prog} --help)")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="case_study", description=__doc__.split("\n\n")[0])
+    parser = _Parser(prog="case_study", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the case study for one law (or a switch)")
     run.add_argument("--law", default="object_space", help=LAWS_HELP)
@@ -56,32 +63,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
-    defaults = VerdictThresholds()
     parser.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
     parser.add_argument("--true-radius", type=float, help="radius of the simulated object [m]")
     parser.add_argument("--params", type=Path, help="a ROS 2 parameter file (default: the project's)")
     parser.add_argument("--processes", action="store_true", help="one OS process per node")
-    verdict = parser.add_argument_group("verdict (a run outside these limits fails: exit 2)")
-    verdict.add_argument("--position-tolerance", type=float, default=defaults.position_tolerance,
-                         help="largest final object position error [m] (default %(default)s)")
-    verdict.add_argument("--orientation-tolerance", type=float,
-                         default=defaults.orientation_tolerance,
-                         help="largest final object yaw error [rad] (default %(default)s)")
-    verdict.add_argument("--max-missed-commands", type=int, default=defaults.max_missed_commands,
-                         help="states the simulator may step on its fallback (default %(default)s)")
-    verdict.add_argument("--max-saturation-steps", type=int, default=defaults.max_saturation_steps,
-                         help="steps whose command may exceed the effort limit (default %(default)s)")
-
-
-def _thresholds(args: argparse.Namespace) -> VerdictThresholds:
-    try:
-        return VerdictThresholds(position_tolerance=args.position_tolerance,
-                                 orientation_tolerance=args.orientation_tolerance,
-                                 max_missed_commands=args.max_missed_commands,
-                                 max_saturation_steps=args.max_saturation_steps)
-    except ValueError as exc:
-        raise ParameterError(str(exc).replace("verdict threshold '", "--").replace("_", "-")
-                             .replace("' must", " must")) from None
+    add_threshold_arguments(parser)
 
 
 def _plan_all(args: argparse.Namespace) -> list[tuple[RunOptions, Path]]:
@@ -93,7 +79,7 @@ def _plan_all(args: argparse.Namespace) -> list[tuple[RunOptions, Path]]:
     if len(set(args.laws)) != len(args.laws):
         raise ParameterError(f"--laws names a law twice: {' '.join(args.laws)}")
     out: Path = args.bags
-    thresholds = _thresholds(args)
+    thresholds = thresholds_from_arguments(args)
     plans = []
     for law in args.laws:
         final = outputs.child_path(out, law, "law")
@@ -146,7 +132,7 @@ def _run_all(args: argparse.Namespace) -> int:
 
 def _run_one(args: argparse.Namespace) -> int:
     options = RunOptions(args.law, args.duration, args.true_radius, args.params,
-                         args.switch_at, args.switch_to, args.record, _thresholds(args))
+                         args.switch_at, args.switch_to, args.record, thresholds_from_arguments(args))
     if options.record is not None:
         outputs.check_new_directory(options.record, "--record")
     summary = (run_in_processes if args.processes else run_in_process)(options)
@@ -165,10 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["sweep"]:
         from .sweep_cli import main_sweep
         return main_sweep(argv[1:])
-    args = _parser().parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from coop_bag.errors import BagError
     try:
+        args = _parser().parse_args(argv)
         return _run_all(args) if args.command == "all" else _run_one(args)
     except (ParameterError, ValueError) as exc:
         print(f"case_study: error: {exc}", file=sys.stderr)

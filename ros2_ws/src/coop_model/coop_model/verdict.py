@@ -18,7 +18,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
-__all__ = ["VerdictThresholds", "RunFacts", "Verdict", "judge", "FAILURES"]
+__all__ = ["VerdictThresholds", "RunFacts", "Verdict", "judge", "FAILURES", "THRESHOLD_OPTIONS",
+           "add_threshold_arguments", "thresholds_from_arguments"]
 
 #: every reason a run can fail, in the order they are reported
 FAILURES = ("diverged", "non-finite", "incomplete", "missed commands", "saturated", "unsettled")
@@ -48,13 +49,54 @@ class VerdictThresholds:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) \
                     or not math.isfinite(value) or value < 0.0:
-                raise ValueError(f"verdict threshold '{name}' must be a finite number >= 0, "
+                raise ValueError(f"--{name.replace('_', '-')} must be a finite number >= 0, "
                                  f"got {value!r}")
         for name in ("max_missed_commands", "max_saturation_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"verdict threshold '{name}' must be an integer >= 0, "
+                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 0, "
                                  f"got {value!r}")
+
+
+#: the command-line option of each threshold (``--position-tolerance``, ...): field,
+#: metavar, meaning; the runner, ``coop_bag analyze`` and the sweep share them
+THRESHOLD_OPTIONS: tuple[tuple[str, str, str], ...] = (
+    ("position_tolerance", "M", "largest object position error |(e_x, e_y)| [m]"),
+    ("orientation_tolerance", "RAD", "largest object yaw error |e_phi| [rad]"),
+    ("max_missed_commands", "N", "states the simulator may step on its fallback"),
+    ("max_saturation_steps", "N", "steps whose command may exceed the effort limit"),
+)
+
+
+def add_threshold_arguments(parser) -> None:
+    """The threshold options on an argparse parser (defaults: :class:`VerdictThresholds`)."""
+    import argparse
+
+    def parser_of(integer: bool):
+        def convert(text: str):
+            try:
+                value = int(text) if integer else float(text)
+            except ValueError:
+                value = None
+            if value is None or value < 0 or not math.isfinite(value):
+                kind = "an integer" if integer else "a finite number"
+                raise argparse.ArgumentTypeError(f"must be {kind} >= 0, got {text!r}")
+            return value
+        return convert
+
+    group = parser.add_argument_group("verdict (a run beyond these limits fails: exit 2)")
+    defaults = VerdictThresholds()
+    for name, metavar, meaning in THRESHOLD_OPTIONS:
+        group.add_argument("--" + name.replace("_", "-"), metavar=metavar,
+                           type=parser_of(name.startswith("max_")),
+                           default=getattr(defaults, name),
+                           help=f"{meaning}, >= 0 (default %(default)s)")
+
+
+def thresholds_from_arguments(args) -> VerdictThresholds:
+    """The thresholds parsed by :func:`add_threshold_arguments` (ValueError naming the
+    option of a bad one)."""
+    return VerdictThresholds(**{name: getattr(args, name) for name, _, _ in THRESHOLD_OPTIONS})
 
 
 @dataclass(frozen=True)
