@@ -100,7 +100,7 @@ def test_run_refuses_to_record_into_an_existing_directory(tmp_path):
 
 def test_run_refuses_an_unwritable_record_place_naming_it():
     line = one_line_error(case_study("run", "--record", "/proc/coop_bag_test"))
-    assert "/proc" in line and "not a writable directory" in line
+    assert "/proc" in line and "cannot create anything in /proc" in line
 
 
 def test_the_papers_joint_space_run_passes_its_verdict(capfd):

@@ -6,11 +6,14 @@ the paper's 2 s case study is the first 2 s of the mismatched runs (the loop is
 causal, see test_shorter_run_is_the_prefix_of_a_longer_run)."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from coop_bringup.closed_loop import (LawSwitch, plan_case_study, run_case_study)
 from coop_control.laws import UnknownLawError, make_law, Measurement, Reference
 from coop_model import CooperativeModel
+from coop_model.parameters import ParameterError
 from coop_model.kinetostatics import grasp_matrix_pinv, internal_basis
 from coop_sim.simulator import ClosedChainSimulator
 
@@ -101,6 +104,30 @@ def test_law_switch_takes_effect_at_the_given_time(runs, params):
     k = int(np.argmax(~before))
     np.testing.assert_array_equal(run.tau[:k], reference.tau[:k])
     assert not np.array_equal(run.tau[k], reference.tau[k])
+
+
+def test_effort_k_plus_1_is_torque_k_as_applied(runs):
+    run = runs("joint_space", TRUE)
+    np.testing.assert_array_equal(run.effort[0], np.zeros(6))
+    np.testing.assert_array_equal(run.effort[1:], run.tau[:-1])
+
+
+@pytest.mark.parametrize("section, values, reason", [
+    ("sim", {"command_timeout": 0.1}, "coop_sim parameter(s) command_timeout not modelled by the ROS-free "
+                                      "loop (it takes hold_timeout, brake_damping, effort_limit)"),
+    ("controller", {"control_law": "object_space"}, "coop_controller parameter(s) control_law not modelled"),
+    ("sim", {"effort_limit": [50.0] * 5}, "effort_limit"),
+    ("controller", {"soft_start_time": 100.0}, "'soft_start_time' must lie in [0.001, 60]"),
+], ids=["graph_only", "law_is_an_argument", "wrong_size", "out_of_range"])
+def test_node_parameters_the_loop_does_not_take_are_refused_naming_them(params, section, values, reason):
+    with pytest.raises(ParameterError, match=re.escape(reason)):
+        run_case_study(params, "joint_space", TRUE, 0.01, **{section: values})
+
+
+@pytest.mark.parametrize("stop", [(0.2, 0.1), (-0.1, 0.1), (0.1, float("inf"))])
+def test_emergency_stop_times_must_be_finite_and_ordered(params, stop):
+    with pytest.raises(ParameterError, match="emergency_stop_at must be two finite times 0 <= on < off"):
+        run_case_study(params, "joint_space", TRUE, 0.01, emergency_stop_at=stop)
 
 
 def test_unknown_law_is_rejected_before_running(params):

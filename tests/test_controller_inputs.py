@@ -35,16 +35,16 @@ def controller(context):
 
 @pytest.mark.parametrize("offsets", [[0, 0, 0], [0, 2_000_000, 1_000_000], [0, 1_000_000, 3_000_000]])
 def test_reference_not_evenly_spaced_in_increasing_time_is_rejected_and_the_old_one_kept(controller, offsets):
-    kept = controller._plan
+    kept = controller.core.reference
     controller._on_reference(reference(offsets))
-    assert controller._plan is kept
+    assert controller.core.reference is kept
 
 
 def test_reference_time_counts_from_its_first_point(context):
     node = ControllerNode(context=context)
     try:
         node._on_reference(reference([5_000_000, 6_000_000]))
-        assert node._plan.t0_ns == 5_000_000
+        assert node.core.reference.t0_ns == 5_000_000
     finally:
         node.destroy_node()
 

@@ -19,8 +19,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from coop_bringup.closed_loop import plan_case_study, run_case_study
 from coop_bringup.graph import InProcessGraph
-from coop_control.controller_node import (MAX_REFERENCE_ACCELERATION, MAX_REFERENCE_POSITION,
-                                          MAX_REFERENCE_VELOCITY, ControllerNode)
+from coop_control.controller_core import (MAX_REFERENCE_ACCELERATION, MAX_REFERENCE_POSITION,
+                                          MAX_REFERENCE_VELOCITY)
+from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import trajectory_to_msg
 from coop_ros.topics import REFERENCE_QOS
 from coop_model.cooperative import JOINT_NAMES
@@ -60,17 +61,17 @@ def controller(context, case_study_reference):
 
 def test_the_ik_case_study_reference_is_accepted(controller, case_study_reference):
     assert controller.rejected_references == 0
-    np.testing.assert_array_equal(controller._plan.q, [p.positions for p in case_study_reference.points])
+    np.testing.assert_array_equal(controller.core.reference.q, [p.positions for p in case_study_reference.points])
 
 
 def test_reference_with_every_joint_at_1e6_rad_is_refused_and_the_previous_one_kept(controller):
     """The reported repro."""
-    kept = controller._plan
+    kept = controller.core.reference
     controller._on_reference(reference(np.full((3, 6), 1e6)))
-    assert controller._plan is kept
+    assert controller.core.reference is kept
     assert controller.rejected_references == 1
-    assert "arm1_joint1" in controller._last_rejection and "1e+06 rad" in controller._last_rejection
-    assert f"±{MAX_REFERENCE_POSITION:.6g} rad" in controller._last_rejection
+    assert "arm1_joint1" in controller.last_rejection and "1e+06 rad" in controller.last_rejection
+    assert f"±{MAX_REFERENCE_POSITION:.6g} rad" in controller.last_rejection
 
 
 BEYOND = [("position", 5, MAX_REFERENCE_POSITION + 1e-9, "arm2_joint3", "rad"),
@@ -92,11 +93,11 @@ def _with(field: str, joint: int, value: float, point: int = 1) -> JointTrajecto
                          ids=[f"{f}-{n}-{'neg' if v < 0 else 'pos'}" for f, _, v, n, _ in BEYOND])
 def test_reference_beyond_a_bound_is_refused_naming_point_joint_and_bound(controller, field, joint, value,
                                                                           name, unit):
-    kept = controller._plan
+    kept = controller.core.reference
     controller._on_reference(_with(field, joint, value))
-    assert controller._plan is kept
+    assert controller.core.reference is kept
     assert controller.rejected_references == 1
-    reason = controller._last_rejection
+    reason = controller.last_rejection
     assert reason.startswith(f"joint_reference: joint_reference point 1 asks {name} for a {field} of ")
     assert reason.endswith(f" {unit}") and "beyond the bound of ±" in reason
 
@@ -107,7 +108,7 @@ def test_reference_beyond_a_bound_is_refused_naming_point_joint_and_bound(contro
 def test_reference_at_a_bound_is_accepted(controller, field, joint, value):
     controller._on_reference(_with(field, joint, value))
     assert controller.rejected_references == 0
-    assert controller._plan.sample(PERIOD_NS).q.shape == (6,)
+    assert controller.core.reference.sample(PERIOD_NS).q.shape == (6,)
 
 
 def test_bounds_are_one_turn_100_rad_s_and_1e4_rad_s2():

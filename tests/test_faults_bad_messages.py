@@ -42,7 +42,7 @@ def controller(context):
 
 def _refused_once(controller, reason_start: str) -> None:
     assert controller.rejected_states == 1 and controller.commands == 0
-    assert controller._last_rejection.startswith(f"state: {reason_start}"), controller._last_rejection
+    assert controller.last_rejection.startswith(f"state: {reason_start}"), controller.last_rejection
 
 
 def test_joint_state_with_the_names_in_another_order_is_refused(controller):
@@ -88,19 +88,19 @@ def test_non_finite_wrist_wrench_is_refused(context):
         msg.wrench.force.x = math.nan
         node._on_wrench(0, serialize_message(msg))
         assert node.rejected_states == 1
-        assert node._last_rejection == "state: arm1/tip_wrench holds non-finite values"
+        assert node.last_rejection == "state: arm1/tip_wrench holds non-finite values"
         assert node._wrenches[0] is None
     finally:
         node.destroy_node()
 
 
 def test_reference_with_a_point_short_of_velocities_is_refused_naming_the_point(controller):
-    kept = controller._plan
+    kept = controller.core.reference
     msg = reference(np.tile(Q0, (4, 1)))
     msg.points[2].velocities = [0.0] * 5
     controller._on_reference(msg)
-    assert controller._plan is kept and controller.rejected_references == 1
-    assert controller._last_rejection == ("joint_reference: joint_reference point 2 carries 6 positions, "
+    assert controller.core.reference is kept and controller.rejected_references == 1
+    assert controller.last_rejection == ("joint_reference: joint_reference point 2 carries 6 positions, "
                                           "5 velocities and 6 accelerations; every point needs 6 of each")
 
 
@@ -113,7 +113,7 @@ def test_reference_of_one_point_is_held_for_every_state(controller):
         assert controller.commands == k + 1
     expected = controller.law.compute(Measurement(np.array(Q0), np.zeros(6), None),
                                       Reference(q_d, np.zeros(6), np.zeros(6))).torque
-    np.testing.assert_allclose(controller._recent_commands[2], expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(controller.core.last_command, expected, rtol=0, atol=1e-9)
 
 
 # -- IK --------------------------------------------------------------------------------

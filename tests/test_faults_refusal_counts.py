@@ -150,11 +150,11 @@ def test_controller_last_rejection_is_the_newest_of_any_kind(rig):
     controller = rig.add(ControllerNode)
     controller._on_state(b"junk")
     controller._on_reference(reference(np.full((2, 6), 1e6)))
-    assert controller._last_rejection.startswith("joint_reference: ")
+    assert controller.last_rejection.startswith("joint_reference: ")
     controller.set_parameters([Parameter("control_law", value="no_such_law")])
-    assert controller._last_rejection.startswith("parameter change: parameter 'control_law'")
+    assert controller.last_rejection.startswith("parameter change: parameter 'control_law'")
     controller._on_state(b"junk")
-    assert controller._last_rejection.startswith("state: joint_states is not a decodable")
+    assert controller.last_rejection.startswith("state: joint_states is not a decodable")
     rig.spin_until(lambda: any(v["rejected_parameters"] == "1" for _, _, v in rig.statuses("coop_controller")),
                    "the parameter refusal's report")
     _, _, values = rig.statuses("coop_controller")[-1]   # published with the refusal, before the last state

@@ -1,6 +1,8 @@
 """The ROS graph in lock-step mode, in one process (coop_bringup.graph.InProcessGraph):
-it reproduces the ROS-free closed loop, is deterministic, switches laws at run time,
-tolerates a late controller and a missing one, and never applies a malformed command.
+it reproduces the ROS-free closed loop exactly (0.0 difference in every joint state
+and command), with the soft start, the effort limit and the emergency stop active as
+well as without them, is deterministic, switches laws at run time, tolerates a late
+controller and a missing one, and never applies a malformed command.
 
 Runs are shared per module (a full 2 s run of the object-space law, 0.3 s runs
 otherwise); no test asserts on wall time."""
@@ -19,75 +21,120 @@ from coop_bringup.closed_loop import run_case_study
 from coop_bringup.graph import InProcessGraph
 from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import IkNode
+from coop_model import CooperativeModel, schema
 from coop_model.cooperative import JOINT_NAMES
 from coop_ros.runtime import make_executor
 from coop_sim.command_gate import REJECTION_REASONS
 from helpers.ros_probe import arrays, effort_command, probe_factory, stamp_ns
 
 SHORT = 0.3
-TOL = 1e-9
+LIMIT = 50.0
+STOP = (0.1, 0.2)
 
 
-def record(law: str, duration: float, switches=(), **graph) -> dict:
+def record(law: str, duration: float, switches=(), emergency_stop_at=None, **graph) -> dict:
     """Run a lock-step graph with a probe; return what the probe saw and the graph."""
     probes: list = []
     with InProcessGraph(law=law, duration=duration, extra_nodes=[probe_factory(probes)],
                         **graph) as g:
-        g.run(switches=switches)
+        g.run(switches=switches, emergency_stop_at=emergency_stop_at)
         return {"probe": probes[0], "graph": g}
+
+
+#: case: (law, duration, options given alike to the graph and to the ROS-free loop)
+CASES = {
+    "object_space": ("object_space", 2.0, {}),
+    "joint_space": ("joint_space", SHORT, {}),
+    # the case study starts 10 mrad off its reference: a soft start from state 0 on
+    "soft_start": ("joint_space", SHORT, {"controller": {"soft_start_threshold": 0.005}}),
+    # the joint-space law asks up to 127 N m: clipped, and the controller not in control
+    "effort_limit": ("joint_space", SHORT, {"sim": {"effort_limit": [LIMIT] * 6}}),
+    # braked mid-motion, then control handed back (a soft start after the release)
+    "emergency_stop": ("joint_space", SHORT, {"emergency_stop_at": STOP}),
+}
 
 
 @pytest.fixture(scope="module")
 def graph_runs():
-    """Graph runs by law: object_space over the paper's 2 s, joint_space over 0.3 s."""
-    return {"object_space": record("object_space", 2.0),
-            "joint_space": record("joint_space", SHORT)}
+    """Graph runs by case: object_space over the paper's 2 s, joint_space over 0.3 s."""
+    return {case: record(law, duration, **options) for case, (law, duration, options) in CASES.items()}
 
 
 @pytest.fixture(scope="module")
 def loop_runs(params):
-    """The ROS-free loop over the same spans."""
-    return {"object_space": run_case_study(params, "object_space", duration=2.0),
-            "joint_space": run_case_study(params, "joint_space", duration=SHORT)}
+    """The ROS-free loop over the same spans, with the same options."""
+    return {case: run_case_study(params, law, duration=duration, **options)
+            for case, (law, duration, options) in CASES.items()}
 
 
 # -- the graph is the ROS-free loop --------------------------------------------------
 
-LAWS = ("joint_space", "object_space")
-
-
-@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("case", CASES)
 def test_graph_publishes_one_joint_state_per_sample_stamped_at_simulated_time(graph_runs, loop_runs,
-                                                                               law):
-    states = graph_runs[law]["probe"].joint_states
-    run = loop_runs[law]
+                                                                               case):
+    states = graph_runs[case]["probe"].joint_states
+    run = loop_runs[case]
     assert len(states) == len(run)
     assert [stamp_ns(m.header.stamp) for m in states] == [round(t * 1e9) for t in run.t]
     assert all(list(m.name) == list(JOINT_NAMES) for m in states)
 
 
-@pytest.mark.parametrize("law", LAWS)
-def test_graph_joint_positions_and_velocities_equal_the_ros_free_loop(graph_runs, loop_runs, law):
-    states = graph_runs[law]["probe"].joint_states
-    run = loop_runs[law]
-    np.testing.assert_allclose(arrays(states, "position"), run.q, rtol=0, atol=TOL)
-    np.testing.assert_allclose(arrays(states, "velocity"), run.qd, rtol=0, atol=TOL)
+@pytest.mark.parametrize("case", CASES)
+def test_graph_joint_positions_and_velocities_equal_the_ros_free_loop_exactly(graph_runs, loop_runs,
+                                                                              case):
+    states = graph_runs[case]["probe"].joint_states
+    run = loop_runs[case]
+    np.testing.assert_array_equal(arrays(states, "position"), run.q)
+    np.testing.assert_array_equal(arrays(states, "velocity"), run.qd)
 
 
-@pytest.mark.parametrize("law", LAWS)
-def test_graph_effort_commands_equal_the_ros_free_loop_torques(graph_runs, loop_runs, law):
-    commands = graph_runs[law]["probe"].effort_commands
-    run = loop_runs[law]
+@pytest.mark.parametrize("case", CASES)
+def test_graph_effort_commands_equal_the_ros_free_loop_torques_exactly(graph_runs, loop_runs, case):
+    commands = graph_runs[case]["probe"].effort_commands
+    run = loop_runs[case]
     assert [stamp_ns(m.header.stamp) for m in commands] == [round(t * 1e9) for t in run.t]
-    np.testing.assert_allclose(arrays(commands, "effort"), run.tau, rtol=0, atol=TOL)
+    np.testing.assert_array_equal(arrays(commands, "effort"), run.tau)
 
 
-@pytest.mark.parametrize("law", LAWS)
-def test_joint_state_effort_is_the_torque_held_over_the_previous_period(graph_runs, loop_runs, law):
-    efforts = arrays(graph_runs[law]["probe"].joint_states, "effort")
-    run = loop_runs[law]
+@pytest.mark.parametrize("case", CASES)
+def test_graph_applied_torques_equal_the_ros_free_loop_exactly(graph_runs, loop_runs, case):
+    efforts = arrays(graph_runs[case]["probe"].joint_states, "effort")
+    np.testing.assert_array_equal(efforts, loop_runs[case].effort)
+
+
+@pytest.mark.parametrize("case", ["joint_space", "object_space"])
+def test_joint_state_effort_is_the_torque_held_over_the_previous_period(graph_runs, loop_runs, case):
+    efforts = arrays(graph_runs[case]["probe"].joint_states, "effort")
+    run = loop_runs[case]
     np.testing.assert_array_equal(efforts[0], np.zeros(6))
-    np.testing.assert_allclose(efforts[1:], run.tau[:-1], rtol=0, atol=TOL)
+    np.testing.assert_array_equal(efforts[1:], run.tau[:-1])
+
+
+def test_the_soft_start_case_soft_starts_once_at_state_0(graph_runs, loop_runs):
+    lines = graph_runs["soft_start"]["probe"].log_lines("coop_controller")
+    assert sum("soft start over 0.5 s" in line for line in lines) == 1, lines
+    assert graph_runs["soft_start"]["graph"].controller_node.core.soft_start.engagements == 1
+    assert not np.array_equal(loop_runs["soft_start"].tau[0], loop_runs["joint_space"].tau[0])
+
+
+def test_the_effort_limit_case_clips_the_applied_torque_in_both(graph_runs, loop_runs):
+    run = loop_runs["effort_limit"]
+    assert np.abs(run.tau).max() > LIMIT
+    np.testing.assert_array_equal(run.effort[1:], np.clip(run.tau[:-1], -LIMIT, LIMIT))
+    assert graph_runs["effort_limit"]["graph"].sim_node.saturation_steps > 0
+
+
+def test_the_emergency_stop_case_brakes_from_its_start_to_its_release(loop_runs, params):
+    """Commands of states 100..199 (t in [0.1, 0.2) s) are replaced by the brake
+    g_true(q) - B qd; the others are applied, clipped to the default 1000 N m."""
+    run = loop_runs["emergency_stop"]
+    gravity = CooperativeModel.from_parameters(params, radius=0.105).gravity_compensation
+    damping = np.array(schema.defaults("coop_sim")["brake_damping"])
+    on, off = (round(t / params.control_period) for t in STOP)
+    for k in range(len(run) - 1):
+        expected = (gravity(run.q[k]) - damping * run.qd[k] if on <= k < off
+                    else np.clip(run.tau[k], -1000.0, 1000.0))
+        np.testing.assert_array_equal(run.effort[k + 1], expected, err_msg=f"state {k}")
 
 
 def test_two_lock_step_runs_publish_identical_joint_state_sequences(graph_runs):
@@ -116,8 +163,8 @@ def test_effort_after_a_law_switch_equals_the_ros_free_loop_with_the_same_switch
     efforts = arrays(switched["probe"].effort_commands, "effort")
     after = run.t >= SWITCH[0] - 1e-12
     assert list(run.law[after]) == ["object_space"] * int(after.sum())
-    np.testing.assert_allclose(efforts[after], run.tau[after], rtol=0, atol=TOL)
-    np.testing.assert_allclose(efforts[~after], run.tau[~after], rtol=0, atol=TOL)
+    np.testing.assert_array_equal(efforts[after], run.tau[after])
+    np.testing.assert_array_equal(efforts[~after], run.tau[~after])
 
 
 def test_force_law_then_a_switch_away_from_it_equal_the_ros_free_loop(params):
@@ -127,7 +174,7 @@ def test_force_law_then_a_switch_away_from_it_equal_the_ros_free_loop(params):
     switch = (0.2, "joint_space")
     seen = record("object_space_force", SHORT, switches=[switch])
     run = run_case_study(params, "object_space_force", duration=SHORT, switch=switch)
-    np.testing.assert_allclose(arrays(seen["probe"].effort_commands, "effort"), run.tau, rtol=0, atol=TOL)
+    np.testing.assert_array_equal(arrays(seen["probe"].effort_commands, "effort"), run.tau)
     assert seen["graph"].controller_node.law.name == "joint_space"
 
 
@@ -169,10 +216,10 @@ def test_controller_started_after_the_ik_still_receives_the_reference():
         nodes.append(controller)
         executor.add_node(controller)
         for _ in range(3000):                     # at most ~30 s on a loaded machine
-            if controller._plan is not None:
+            if controller.has_reference:
                 break
             executor.spin_once(timeout_sec=0.01)
-        plan = controller._plan
+        plan = controller.core.reference
         assert plan is not None, "the late controller never got joint_reference"
         np.testing.assert_array_equal(plan.q, ik.plan.q)
         np.testing.assert_array_equal(plan.qd, ik.plan.qd)

@@ -1,6 +1,6 @@
-"""One precedence rule for parameters, the ROS 2 one: the shipped defaults, then the
-parameter files in command-line order, then ``-p`` values, a later source winning
-whatever section it sets (a file's node section does not beat a later ``-p``).  A
+"""One precedence rule for parameters: the shipped defaults, then the parameter files
+in command-line order, then every ``-p`` value, whatever section a file sets and
+wherever the ``-p`` stands (a file's node section never beats a ``-p``).  A
 parameter file with unknown sections or keys is refused naming them; a malformed,
 missing or list-topped file, a mixed int/float list or an unknown ROS argument is
 one line on stderr and exit 1, never a traceback."""
@@ -46,10 +46,10 @@ def test_a_later_p_beats_the_node_section_of_an_earlier_file(copy):
     assert command_line.resolve("coop_controller")["control_law"][0] == "object_space"
 
 
-def test_a_later_file_beats_an_earlier_p(tmp_path, copy):
+def test_a_p_beats_every_file_even_one_given_after_it(tmp_path, copy):
     _, command_line = split_ros_arguments(["exe", "--ros-args", "-p", "true_radius:=0.11",
                                            "--params-file", str(copy)])
-    assert command_line.resolve("coop_sim")["true_radius"] == (0.105, f"parameter file {copy}")
+    assert command_line.resolve("coop_sim")["true_radius"] == (0.11, "-p")
 
 
 def test_files_apply_in_command_line_order_and_a_node_section_beats_the_wildcard_within_one(tmp_path):

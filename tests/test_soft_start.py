@@ -1,5 +1,8 @@
 """The controller's soft start: a bumpless (re)start far from the reference."""
+import math
+
 import numpy as np
+import pytest
 
 from coop_control.laws import Reference
 from coop_control.soft_start import SoftStart
@@ -39,3 +42,10 @@ def test_soft_start_shift_velocity_is_the_derivative_of_its_position():
     shift = np.array([r.q[0] for r in shifted]) - REFERENCE.q[0]
     shift_rate = np.array([r.qd[0] for r in shifted]) - REFERENCE.qd[0]
     np.testing.assert_allclose(np.gradient(shift, times), shift_rate, atol=5e-3)
+
+
+@pytest.mark.parametrize("duration, threshold", [(0.0, 0.02), (math.nan, 0.02), (0.5, -0.1), (0.5, math.nan)],
+                         ids=["zero_duration", "nan_duration", "negative_threshold", "nan_threshold"])
+def test_soft_start_refuses_a_duration_not_above_zero_or_a_negative_threshold(duration, threshold):
+    with pytest.raises(ValueError, match=r"soft start (duration must be finite and > 0 s|threshold must be >= 0)"):
+        SoftStart(duration=duration, threshold=threshold)

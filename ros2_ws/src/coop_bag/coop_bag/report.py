@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 from .analysis import model_warning
+from .outputs import REPORT_TITLE
 from .series import RunSeries
 from .verdicts import verdict_of
 
@@ -83,7 +84,7 @@ def report_markdown(document: dict[str, Any], runs: Sequence[RunSeries],
     lines = [headline(document), ""]
     if warning:
         lines += [f"**Warning: {warning}.**", ""]
-    lines += ["# Cooperative manipulation: comparison of the control laws", "",
+    lines += [REPORT_TITLE, "",
               "Steady state = mean over the last 0.2 s of each run; object error = desired "
               "(the run's nominal kinematics of its joint reference) minus measured pose. SI units.", "",
               "| run | e_x [m] | e_y [m] | e_yaw [rad] | h_i f_x [N] | h_i f_y [N] | h_i m_z [N m] "

@@ -1,7 +1,7 @@
 """``case_study``: run the paper's case study through the ROS 2 graph.
 
     case_study run --law object_space [--switch-at 1.0 --switch-to joint_space]
-                   [--duration 2.0] [--true-radius 0.105] [--params FILE]
+                   [--duration 2.0] [--true-radius 0.105] [--params FILE ...]
                    [--processes] [--record DIR]
     case_study all --bags bags [--force]   # the main job: both laws, recorded and analysed
     case_study sweep --out bags/sweep      # radius errors x gain scales x laws (coop_sweep)
@@ -22,12 +22,12 @@ import os
 import sys
 from pathlib import Path
 
+from coop_bag import outputs
 from coop_model.parameters import ParameterError
 from coop_model.verdict import Verdict, add_threshold_arguments, thresholds_from_arguments
 
-from . import outputs
 from .run_options import RunOptions
-from .runs import run_in_process, run_in_processes
+from .runs import run_in_process, run_in_processes, stop_on_signals
 
 __all__ = ["main", "RunOptions", "run_in_process", "run_in_processes"]
 
@@ -65,7 +65,9 @@ def _parser() -> argparse.ArgumentParser:
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
     parser.add_argument("--true-radius", type=float, help="radius of the simulated object [m]")
-    parser.add_argument("--params", type=Path, help="a ROS 2 parameter file (default: the project's)")
+    parser.add_argument("--params", type=Path, action="append",
+                        help="a ROS 2 parameter file over the shipped parameters (repeat to layer "
+                             "several: later files win)")
     parser.add_argument("--processes", action="store_true", help="one OS process per node")
     add_threshold_arguments(parser)
 
@@ -87,11 +89,7 @@ def _plan_all(args: argparse.Namespace) -> list[tuple[RunOptions, Path]]:
                              thresholds)
         outputs.check_replaceable(final, args.force)
         plans.append((options, final))
-    if out.is_dir():
-        for entry in out.iterdir():
-            if entry.name in outputs.ANALYSIS_FILES or entry.suffix == ".png":
-                outputs.check_replaceable(entry, args.force)
-    outputs.check_writable_directory(out, "--bags")
+    outputs.check_results_directory(out, args.force)
     return plans
 
 
@@ -152,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         from .sweep_cli import main_sweep
         return main_sweep(argv[1:])
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    restore_signals = stop_on_signals()
     from coop_bag.errors import BagError
     try:
         args = _parser().parse_args(argv)
@@ -165,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("case_study: interrupted", file=sys.stderr)
         return 130
+    finally:
+        restore_signals()
 
 
 if __name__ == "__main__":

@@ -1,37 +1,54 @@
-"""The case study as one ROS-free closed loop: simulator core + CLIK reference +
-control law at the control period with zero-order hold (case-study.md sections
-3-5).  Tests, the bag analysis and parameter sweeps use the recorded run; the ROS
-graph in lock-step mode must reproduce it, so the order of operations is fixed
-and simple.  For k = 0, 1, ..., n (n = round(duration / dt)):
+"""The case study as one ROS-free closed loop (theory.md §11): the simulator core
+stepped through the actuation core (:mod:`coop_sim.actuation`), the CLIK reference,
+and the controller core (:mod:`coop_control.controller_core`), at the control period
+with zero-order hold.  The two cores are those the simulator and controller nodes
+run, so the ROS graph in lock-step mode reproduces this loop exactly, soft start,
+fallback, effort limit and emergency stop included (tests/test_graph_lockstep.py).
+Tests, the bag analysis and parameter sweeps use the recorded run.  For
+k = 0, 1, ..., n (n = round(duration / dt)):
 
-1. measure state k of the simulator (t_k = k dt, q_k, qd_k, object pose/twist) and
-   its outputs at that state (tip wrenches lambda_j, internal wrench h_i: the
-   constraint forces at state k under the torque held over the previous period,
-   zero torque for k = 0; exactly what the simulator publishes with state k);
-2. look up reference sample k of the joint trajectory (q_d, qd_d, qdd_d at t_k);
-3. pick the active law (switches take effect at the first sample k with
-   t_k >= switch time, up to 1e-9 dt; the law switched in is ``reset()`` first) and
-   compute torque k from Measurement(q_k, qd_k, lambda_k) and the reference;
-4. record sample k; unless k = n, hold torque k for dt and step the simulator.
+1. measure state k of the simulator (t_k = k dt; q_k, qd_k, the object pose and
+   twist, the torque held over the previous period, zero for k = 0) and its outputs
+   at that state (tip wrenches lambda_j, internal wrench h_i: the constraint forces
+   at state k under that torque); exactly what the simulator publishes with state k;
+2. apply what is due at sample k, as the graph does between two callbacks: a law
+   switch (at the first sample with t_k >= its time, up to 1e-9 dt; the law
+   switched in is ``reset()`` first), an emergency stop or its release (likewise);
+3. the controller core answers state k with torque k: the law at state k and
+   reference sample k, soft-started if it is not in control and far off; or it
+   refuses the state (no torque);
+4. record sample k; unless k = n, the actuation core makes torque k (none: the
+   fallback) the applied torque (braked under an emergency stop, clipped to the
+   effort limit), held for dt while the simulator steps.
 
 So the run has n + 1 samples on [0, duration]; the last torque is recorded but
 never applied.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
-from coop_control.laws import ControlLaw, Measurement, Reference, make_law
+from coop_control.controller_core import ControllerCore, JointReference
+from coop_control.laws import ControlLaw, make_law
+from coop_control.soft_start import SoftStart
 from coop_ik.clik import ClikPlanner, JointTrajectory
 from coop_model.cooperative import CooperativeModel
 from coop_model import schema
+from coop_model.angles import wrap_angle
 from coop_model.parameters import CaseStudyParameters, Gains, ParameterError, load_parameter_file
+from coop_sim.actuation import Actuation, Plant
 from coop_sim.simulator import ClosedChainSimulator
 
-__all__ = ["CaseStudyTask", "LawSwitch", "ClosedLoopRun", "plan_case_study",
+__all__ = ["CaseStudyTask", "LawSwitch", "ClosedLoopRun", "LOOP_PARAMETERS", "plan_case_study",
            "run_case_study", "run_closed_loop", "run_series"]
+
+#: The node parameters the loop models (the others concern messages, wall time or the
+#: graph); :func:`run_case_study` takes them as its ``controller`` and ``sim``.
+LOOP_PARAMETERS = {"coop_controller": ("soft_start_time", "soft_start_threshold"),
+                   "coop_sim": ("hold_timeout", "brake_damping", "effort_limit")}
 
 
 @dataclass(frozen=True)
@@ -68,7 +85,10 @@ class ClosedLoopRun:
     """A recorded closed-loop run, n + 1 samples at t_k = k dt (module docstring).
 
     Arrays over time: ``q``, ``qd`` (measured), ``q_d``, ``qd_d``, ``qdd_d``
-    (reference), ``tau`` (torque k, held over [t_k, t_k + dt)), ``object_pose``,
+    (reference), ``tau`` (torque k, the controller's answer to state k; NaN where it
+    refused the state), ``effort`` (the torque held over the period before sample
+    k, zero at k = 0: ``joint_states.effort``, tau clipped, braked or the
+    fallback's), ``object_pose``,
     ``object_twist`` (simulated object), ``desired_object_pose`` (x_a,d of the
     CLIK), ``tip_wrenches`` (n+1, 2, 3) (lambda_j), ``internal_wrench`` (h_i),
     ``object_space_error`` (r of (14); NaN while the active law has none) and
@@ -82,6 +102,7 @@ class ClosedLoopRun:
     qd_d: np.ndarray
     qdd_d: np.ndarray
     tau: np.ndarray
+    effort: np.ndarray
     object_pose: np.ndarray
     object_twist: np.ndarray
     desired_object_pose: np.ndarray
@@ -102,7 +123,7 @@ class ClosedLoopRun:
     def object_error(self) -> np.ndarray:
         """Object location error x_d - x (x, y, yaw wrapped), the paper's Figs. 2-3."""
         err = self.desired_object_pose - self.object_pose
-        err[:, 2] = (err[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+        err[:, 2] = wrap_angle(err[:, 2])
         return err
 
     @property
@@ -129,7 +150,7 @@ class ClosedLoopRun:
         return replace(self, **arrays)
 
 
-_TIME_SERIES = ("t", "q", "qd", "q_d", "qd_d", "qdd_d", "tau", "object_pose", "object_twist",
+_TIME_SERIES = ("t", "q", "qd", "q_d", "qd_d", "qdd_d", "tau", "effort", "object_pose", "object_twist",
                 "desired_object_pose", "tip_wrenches", "internal_wrench",
                 "object_space_error", "law_index")
 
@@ -167,55 +188,90 @@ def _normalise_switches(law_name: str, switch) -> list[tuple[float, str]]:
     return out
 
 
+def _first_sample(time: float, dt: float) -> int:
+    """The first sample k with t_k >= time (up to 1e-9 dt)."""
+    return int(np.ceil(time / dt - 1e-9))
+
+
+def _node_parameters(section: str, given: Mapping[str, Any] | None, links: int) -> dict[str, Any]:
+    """The parameters of ``section`` the loop models (:data:`LOOP_PARAMETERS`): ``given``
+    over the schema's defaults, checked as the node checks them."""
+    given = dict(given or {})
+    modelled = LOOP_PARAMETERS[section]
+    other = sorted(set(given) - set(modelled))
+    if other:
+        raise ParameterError(f"{section} parameter(s) {', '.join(other)} not modelled by the ROS-free "
+                             f"loop (it takes {', '.join(modelled)})")
+    defaults = schema.defaults(section)
+    return schema.validate(section, {name: given.get(name, defaults[name]) for name in modelled},
+                           complete=False, links=links)
+
+
+def _actuation(values: Mapping[str, Any], effort_limit=math.inf) -> Actuation:
+    return Actuation(values["hold_timeout"], np.array(values["brake_damping"]), effort_limit)
+
+
 def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
                     schedule: Sequence[tuple[int, int]], trajectory: JointTrajectory,
-                    n_steps: int, dt: float, gains: Gains) -> ClosedLoopRun:
+                    n_steps: int, dt: float, gains: Gains, *, soft_start: SoftStart | None = None,
+                    actuation: Actuation | None = None,
+                    emergency_stop: tuple[int, int] | None = None) -> ClosedLoopRun:
     """The loop of the module docstring over an already built simulator, laws and
     reference.  ``schedule`` is a sorted list of (first sample index, index into
-    ``laws``) starting at sample 0."""
+    ``laws``) starting at sample 0.  ``soft_start``: None for none.  ``actuation``:
+    None applies every torque as answered (no effort limit; for a refused state the
+    fallback of the shipped ``hold_timeout`` and ``brake_damping``).
+    ``emergency_stop``: (first sample on, first sample off again), or None.  A step
+    that diverges raises its :class:`~coop_sim.simulator.SimulationDiverged` (the
+    simulator stays at the last good state)."""
     if len(trajectory) < n_steps + 1:
         raise ValueError(f"the reference has {len(trajectory)} samples, the run needs "
                          f"{n_steps + 1}")
     n = n_steps + 1
-    rec = {name: np.empty((n, 6)) for name in ("q", "qd", "tau")}
+    if actuation is None:
+        actuation = _actuation(schema.defaults("coop_sim"))
+    plant = Plant(simulator, actuation, dt)
+    active = schedule[0][1]
+    controller = ControllerCore(laws[active], soft_start)
+    controller.set_reference(JointReference(int(round(trajectory.t[0] * 1e9)), int(round(dt * 1e9)),
+                                            trajectory.q, trajectory.qd, trajectory.qdd))
+    rec = {name: np.empty((n, simulator.model.n_joints)) for name in ("q", "qd", "tau", "effort")}
     pose = np.empty((n, 3))
     twist = np.empty((n, 3))
     wrenches = np.empty((n, 2, 3))
     internal = np.empty((n, 3))
     error = np.full((n, 3), np.nan)
     law_index = np.empty(n, dtype=np.int64)
-    ref_q, ref_qd, ref_qdd = trajectory.q, trajectory.qd, trajectory.qdd
-    switch_at = {k: i for k, i in schedule}
-    active = schedule[0][1]
-    law = laws[active]
-    law.reset()
+    switch_at = dict(schedule)
     for k in range(n):
-        if switch_at.get(k, active) != active:
-            active = switch_at[k]
-            law = laws[active]
-            law.reset()
-        state = simulator.state                                          # 1. measure
+        state = simulator.state                                           # 1. measure
         outputs = simulator.outputs
-        reference = Reference(ref_q[k], ref_qd[k], ref_qdd[k])            # 2. reference
-        result = law.compute(Measurement(state.q, state.qd, outputs.tip_wrenches),
-                             reference)                                  # 3. torque
-        rec["q"][k] = state.q                                            # 4. record, step
+        effort = simulator.torque
+        if switch_at.get(k, active) != active:                            # 2. what is due
+            active = switch_at[k]
+            controller.set_law(laws[active])
+        if emergency_stop is not None:
+            plant.actuation.emergency_stop = emergency_stop[0] <= k < emergency_stop[1]
+        result = controller.update(plant.stamp_ns, state.q, state.qd, effort,
+                                   outputs.tip_wrenches)                  # 3. torque
+        rec["q"][k] = state.q                                             # 4. record, step
         rec["qd"][k] = state.qd
-        rec["tau"][k] = result.torque
+        rec["tau"][k] = np.nan if result is None else result.torque
+        rec["effort"][k] = effort
         pose[k] = state.object_pose
         twist[k] = state.object_twist
         wrenches[k] = outputs.tip_wrenches
         internal[k] = outputs.internal_wrench
-        if result.object_space_error is not None:
+        if result is not None and result.object_space_error is not None:
             error[k] = result.object_space_error
         law_index[k] = active
-        if k < n_steps:
-            simulator.step(result.torque, dt)
+        if k < n_steps and not plant.advance(None if result is None else result.torque):
+            raise plant.divergence
     nominal = laws[0].model.radius
     return ClosedLoopRun(
-        t=dt * np.arange(n), q=rec["q"], qd=rec["qd"], q_d=np.array(ref_q[:n]),
-        qd_d=np.array(ref_qd[:n]), qdd_d=np.array(ref_qdd[:n]), tau=rec["tau"],
-        object_pose=pose, object_twist=twist,
+        t=dt * np.arange(n), q=rec["q"], qd=rec["qd"], q_d=np.array(trajectory.q[:n]),
+        qd_d=np.array(trajectory.qd[:n]), qdd_d=np.array(trajectory.qdd[:n]), tau=rec["tau"],
+        effort=rec["effort"], object_pose=pose, object_twist=twist,
         desired_object_pose=np.array(trajectory.object_pose[:n]), tip_wrenches=wrenches,
         internal_wrench=internal, object_space_error=error, law_index=law_index,
         law_names=tuple(type(l).name or type(l).__name__ for l in laws), dt=dt,
@@ -226,7 +282,9 @@ def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: floa
                    duration: float = 2.0, gains: Gains | None = None,
                    switch: LawSwitch | tuple[float, str] | Iterable | None = None, *,
                    task: CaseStudyTask | None = None,
-                   trajectory: JointTrajectory | None = None) -> ClosedLoopRun:
+                   trajectory: JointTrajectory | None = None,
+                   controller: Mapping[str, Any] | None = None, sim: Mapping[str, Any] | None = None,
+                   emergency_stop_at: tuple[float, float] | None = None) -> ClosedLoopRun:
     """Run the case study: the simulated system (object radius ``true_radius``)
     starts at rest with the object at the nominal initial pose and each arm on its
     true grasp point (section 5); the controller (law ``law_name``, nominal model,
@@ -235,12 +293,26 @@ def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: floa
 
     ``switch``: a :class:`LawSwitch`, a (time, law name) pair, or a sequence of
     them; ``trajectory``: a precomputed :func:`plan_case_study` reference covering
-    ``duration`` (to reuse it across runs).  Returns the recorded run.
+    ``duration`` (to reuse it across runs).  ``controller``, ``sim``: values of the
+    ``coop_controller`` and ``coop_sim`` parameters of :data:`LOOP_PARAMETERS` (soft
+    start; fallback and effort limit) over the schema's defaults, as the nodes take
+    them; ``emergency_stop_at``: (on, off) times [s], as ``~/emergency_stop`` and
+    ``~/release`` called then.  Returns the recorded run.
     """
     dt = params.control_period
     if not (np.isfinite(duration) and duration > 0.0):
         raise ParameterError(f"duration must be positive and finite, got {duration!r}")
     n_steps = int(round(duration / dt))
+    links = params.arm.link_lengths.size
+    own = _node_parameters("coop_controller", controller, links)
+    sim_values = _node_parameters("coop_sim", sim, links)
+    stop = None
+    if emergency_stop_at is not None:
+        on, off = (float(t) for t in emergency_stop_at)
+        if not (math.isfinite(on) and math.isfinite(off) and 0.0 <= on < off):
+            raise ParameterError(f"emergency_stop_at must be two finite times 0 <= on < off [s], "
+                                 f"got {emergency_stop_at!r}")
+        stop = (_first_sample(on, dt), _first_sample(off, dt))
     gains = params.gains if gains is None else gains
     nominal = CooperativeModel.from_parameters(params)
     switches = _normalise_switches(law_name, switch)
@@ -251,7 +323,7 @@ def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: floa
         if name not in names:
             names.append(name)
             laws.append(make_law(name, nominal, gains, control_period=dt))
-        first = int(np.ceil(time / dt - 1e-9))
+        first = _first_sample(time, dt)
         if schedule and schedule[-1][0] == first:
             schedule[-1] = (first, names.index(name))
         else:
@@ -260,7 +332,10 @@ def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: floa
         trajectory = plan_case_study(params, n_steps * dt, task)
     true_model = CooperativeModel.from_parameters(params, radius=true_radius)
     simulator = ClosedChainSimulator.assembled(true_model, params.initial_object_pose)
-    return run_closed_loop(simulator, laws, schedule, trajectory, n_steps, dt, gains)
+    return run_closed_loop(simulator, laws, schedule, trajectory, n_steps, dt, gains,
+                           soft_start=SoftStart(own["soft_start_time"], own["soft_start_threshold"]),
+                           actuation=_actuation(sim_values, np.array(sim_values["effort_limit"])),
+                           emergency_stop=stop)
 
 
 def run_series(run: ClosedLoopRun, law: str | None = None):

@@ -7,9 +7,11 @@ publishers and the controller holds the reference, then starts the simulator and
 spins until it has finished: run ``duration`` seconds of simulated time, or
 diverged (``sim_node.diverged``: the run ends at the last good state).
 
-A law switch requested for time T is applied between two callbacks, right after the
-simulator publishes the first state with t_k >= T and before the controller answers
-it, which is exactly what the ROS-free loop (:mod:`coop_bringup.closed_loop`) does.
+A law switch or an emergency stop (or its release) requested for time T is applied
+between two callbacks, right after the simulator publishes the first state with
+t_k >= T and before the controller answers it (and so before the simulator applies
+the answer), which is exactly what the ROS-free loop
+(:mod:`coop_bringup.closed_loop`) does.
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import IkNode
@@ -59,7 +62,9 @@ class InProcessGraph:
 
     def __post_init__(self) -> None:
         self.context = Context()
-        rclpy.init(context=self.context, domain_id=self.domain_id)
+        # no rclpy signal handlers: a runner's Ctrl-C must not raise inside a callback
+        rclpy.init(context=self.context, domain_id=self.domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.executor = make_executor(self.context)
         self.nodes: list[Node] = []
         try:
@@ -110,15 +115,23 @@ class InProcessGraph:
         return True
 
     def run(self, switches: Iterable[tuple[float, str]] = (), timeout: float = 600.0,
-            progress: Callable[[float], None] | None = None, startup_timeout: float = 30.0) -> None:
+            progress: Callable[[float], None] | None = None, startup_timeout: float = 30.0,
+            emergency_stop_at: tuple[float, float] | None = None) -> None:
         """Start the simulator once the graph is discovered; run until it finishes, at
         ``duration`` or at a divergence (then ``self.sim_node.diverged`` is true).
 
-        ``switches``: (time, law) pairs applied as the module docstring says;
-        ``progress(t)`` is called with the simulated time now and then.
+        ``switches``: (time, law) pairs; ``emergency_stop_at``: (on, off) times of
+        :meth:`SimNode.emergency_stop` and :meth:`SimNode.release`; both applied as
+        the module docstring says.  ``progress(t)`` is called with the simulated time
+        now and then.
         """
         self.spin_until(self.discovered, startup_timeout, "graph discovery")
-        pending = sorted(switches)
+        due: list[tuple[float, Callable[[], object]]] = [
+            (at, lambda law=law: self._switch(law)) for at, law in switches]
+        if emergency_stop_at is not None:
+            on, off = emergency_stop_at
+            due += [(on, self.sim_node.emergency_stop), (off, self.sim_node.release)]
+        due.sort(key=lambda item: item[0])
         self.sim_node.start()
         deadline = time.monotonic() + timeout
         last_report = 0.0
@@ -128,11 +141,8 @@ class InProcessGraph:
                                    f"(t = {self.sim_node.simulator.t:.3f} s)")
             self.executor.spin_once(timeout_sec=0.01)
             t = self.sim_node.simulator.t
-            while pending and t >= pending[0][0] - 1e-9 and self.controller_node is not None:
-                _, law = pending.pop(0)
-                result = self.controller_node.set_parameters([Parameter("control_law", value=law)])[0]
-                if not result.successful:
-                    raise ValueError(f"law switch to {law!r} rejected: {result.reason}")
+            while due and t >= due[0][0] - 1e-9:
+                due.pop(0)[1]()
             if progress is not None and t - last_report >= 0.05:
                 last_report = t
                 progress(t)
@@ -142,6 +152,14 @@ class InProcessGraph:
         end = time.monotonic() + 0.2
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.01)
+
+    def _switch(self, law: str) -> None:
+        """Switch the controller's law (none without a controller)."""
+        if self.controller_node is None:
+            return
+        result = self.controller_node.set_parameters([Parameter("control_law", value=law)])[0]
+        if not result.successful:
+            raise ValueError(f"law switch to {law!r} rejected: {result.reason}")
 
     def close(self) -> None:
         """Destroy the nodes and shut the graph's context down."""

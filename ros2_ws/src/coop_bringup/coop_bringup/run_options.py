@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -31,7 +31,8 @@ class RunOptions:
     """What to run: validated command-line options (nothing is started or written
     here; a bad option or parameter file is a ParameterError naming it)."""
 
-    def __init__(self, law: str, duration: float, true_radius: float | None, params: Path | None,
+    def __init__(self, law: str, duration: float, true_radius: float | None,
+                 params: Path | Sequence[Path] | None,
                  switch_at: float | None, switch_to: str | None, record: Path | None,
                  thresholds: VerdictThresholds = VerdictThresholds()) -> None:
         from coop_control.laws import available_laws
@@ -44,28 +45,59 @@ class RunOptions:
         if (switch_at is None) != (switch_to is None):
             raise ParameterError("--switch-at and --switch-to go together")
         if switch_at is not None:
-            _finite(switch_at, "--switch-at", 0.0, duration, strict_low=False)
+            from coop_bag.analysis import STEADY_WINDOW
+            if switch_to == law:
+                raise ParameterError(f"--switch-to {switch_to}: that law is already running")
+            if duration < 2 * STEADY_WINDOW:
+                raise ParameterError(f"a switch needs --duration of at least {2 * STEADY_WINDOW:g} s "
+                                     f"(a {STEADY_WINDOW:g} s steady window for each law)")
+            _finite(switch_at, "--switch-at", STEADY_WINDOW, duration - STEADY_WINDOW, strict_low=False)
         if true_radius is not None:
             _finite(true_radius, "--true-radius", 0.0, 10.0)
-        self.user_file = Path(params) if params else None
+        if params is None:
+            self.user_files: list[Path] = []
+        elif isinstance(params, (str, Path)):
+            self.user_files = [Path(params)]
+        else:
+            self.user_files = [Path(p) for p in params]
         user: dict[str, dict[str, Any]] = {node: {} for node in NODES}
-        if self.user_file is not None:
-            check_parameter_file(self.user_file)     # unknown sections or keys: refused
-            # read every section once: a broken file is an error before anything starts
-            user = {node: load_parameter_file(self.user_file, node) for node in NODES}
+        for path in self.user_files:        # files layer in order, as on a node's command line
+            check_parameter_file(path)     # unknown sections or keys: refused
             for node in NODES:
-                check_values(node, user[node], f"parameter file {self.user_file}")
+                values = load_parameter_file(path, node)
+                check_values(node, values, f"parameter file {path}")
+                user[node].update(values)
         #: the user's file's values per node (empty without --params), and in force
         self.file_values = user
         self.values = {node: {**schema.defaults(node), **user[node]} for node in NODES}
         self.nominal = CaseStudyParameters.from_parameters(self.values["coop_controller"])
+        if duration < self.nominal.control_period:
+            raise ParameterError(f"--duration {duration} s is shorter than one control period "
+                                 f"({self.nominal.control_period} s)")
         motion = self.values["coop_ik"]["motion_duration"]
+        self._check_reference(duration)
         self.law, self.duration, self.switch_at, self.switch_to = law, duration, switch_at, switch_to
         self.record = Path(record) if record else None
         self.thresholds = thresholds
         self.sim = {"duration": duration, **({"true_radius": true_radius} if true_radius else {})}
         self.ik = {"motion_hold": max(0.0, duration - motion)}
         self.controller = {"control_law": law}
+
+    def _check_reference(self, duration: float) -> None:
+        """Plan the IK's reference now (ROS-free, as the IK node will) and check it as the
+        controller will: a task the graph cannot follow is an error before anything
+        starts, not a controller that refuses its reference while the runner waits."""
+        from coop_control.controller_core import JointReference
+        from coop_ik.clik import IkError
+
+        from .closed_loop import CaseStudyTask, plan_case_study
+        ik = self.values["coop_ik"]
+        task = CaseStudyTask(tuple(ik["goal_pose"]), ik["motion_duration"], ik["k_clik"])
+        try:
+            plan = plan_case_study(self.nominal, duration, task)
+            JointReference(0, int(round(self.nominal.control_period * 1e9)), plan.q, plan.qd, plan.qdd)
+        except (IkError, ValueError) as exc:
+            raise ParameterError(f"the task of these parameters cannot run: {exc}") from None
 
     @property
     def switches(self) -> list[tuple[float, str]]:

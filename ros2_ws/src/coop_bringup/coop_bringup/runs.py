@@ -4,9 +4,11 @@
 verdict."""
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -14,21 +16,43 @@ from typing import Any, Callable
 from .processes import stop_processes
 from .run_options import RunOptions, run_verdict
 
-__all__ = ["run_in_process", "run_in_processes", "STALL_TIMEOUT"]
+__all__ = ["run_in_process", "run_in_processes", "stop_on_signals", "STOP", "STALL_TIMEOUT"]
 
 #: wall seconds without a simulated step before a --processes run is declared stalled
 STALL_TIMEOUT = 60.0
 
 
+#: set by SIGINT / SIGTERM (:func:`stop_on_signals`): the run stops between two callbacks
+STOP = threading.Event()
+
+
+def stop_on_signals() -> Callable[[], None]:
+    """SIGINT and SIGTERM end a run cleanly: they set :data:`STOP`, the run loops raise
+    KeyboardInterrupt outside any callback, and their ``finally`` close the recording
+    and stop the node processes (a signal raised inside an rclpy callback would kill
+    it with a traceback and leave both behind).  Returns what restores the handlers."""
+    STOP.clear()
+    previous = {signum: signal.signal(signum, lambda *_: STOP.set())
+                for signum in (signal.SIGINT, signal.SIGTERM)}
+    return lambda: [signal.signal(signum, handler) for signum, handler in previous.items()]
+
+
+def _check_stop() -> None:
+    if STOP.is_set():
+        raise KeyboardInterrupt
+
+
 def _progress(total: float, label: str) -> Callable[[float], None]:
-    """A tqdm bar over simulated time on a terminal; nothing otherwise."""
+    """Called with the simulated time now and then: stops the run on a signal, and
+    draws a tqdm bar over simulated time on a terminal."""
     if not sys.stderr.isatty():
-        return lambda t: None
+        return lambda t: _check_stop()
     from tqdm import tqdm
     bar = tqdm(total=round(total, 3), desc=label, unit="sim s", leave=True,
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}]")
 
     def update(t: float) -> None:
+        _check_stop()
         bar.n = round(min(t, total), 3)
         bar.refresh()
         if t >= total - 1e-9:
@@ -96,15 +120,21 @@ def run_in_process(options: RunOptions, record: Path | None = None) -> dict[str,
                 raise RuntimeError(f"recording failed: {rec.error}")
             summary["recorded"] = rec.message_counts()
         summary["verdict"] = run_verdict(options, summary, listener[0].latest)
+    except KeyboardInterrupt:
+        for rec in recorders:       # an interrupted run still leaves a complete bag
+            rec.close()
+        print(f"case_study: interrupted at t = {graph.sim_node.simulator.t:.3f} s"
+              + (f"; the bag in {record} holds the run so far" if recorders else ""), file=sys.stderr)
+        raise
     finally:
         graph.close()
     return summary
 
 
-def _ros_args(params: dict[str, Any], params_file: Path | None) -> list[str]:
+def _ros_args(params: dict[str, Any], params_files: list[Path]) -> list[str]:
     args = ["--ros-args"]
-    if params_file is not None:
-        args += ["--params-file", str(params_file)]
+    for path in params_files:
+        args += ["--params-file", str(path)]
     for name, value in params.items():
         text = str(value).lower() if isinstance(value, bool) else repr(value)
         args += ["-p", f"{name}:={text}"]
@@ -123,6 +153,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
     from rclpy.context import Context
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
@@ -132,7 +163,6 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
 
     bindir = Path(sys.executable).parent
     record = record or options.record
-    user_file = options.user_file
     commands = {
         "coop_ik": ["ik_node", {"use_sim_time": True, **options.ik}],
         "coop_controller": ["controller_node", dict(options.controller)],
@@ -143,7 +173,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
     processes: dict[str, subprocess.Popen] = {}
     scratch = tempfile.TemporaryDirectory(prefix="case_study-")   # the recorder's parameter file
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = Node("case_study_runner", context=context)
     executor = make_executor(context)
     executor.add_node(node)
@@ -167,6 +197,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{what}: no answer after {timeout} s")
             executor.spin_once(timeout_sec=0.05)
+            _check_stop()
         return future.result()
 
     try:
@@ -179,7 +210,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
                 for at, law in options.switches:
                     argv += ["--switch-at", repr(at), "--switch-to", law]
             else:
-                argv = [str(bindir / exe)] + _ros_args(params, user_file)
+                argv = [str(bindir / exe)] + _ros_args(params, options.user_files)
             processes[name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
         start = node.create_client(Trigger, "/coop_sim/start")
         deadline = time.monotonic() + 60.0
@@ -192,6 +223,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
                 if process.poll() is not None:
                     raise RuntimeError(f"{name} exited with code {process.returncode} at start")
             executor.spin_once(timeout_sec=0.05)
+            _check_stop()
         time.sleep(1.0)  # let the controller latch the reference and discovery settle
         started = time.monotonic()
         wait(start.call_async(Trigger.Request()), "starting the simulator")
@@ -201,6 +233,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
         moved = (clock["t"], time.monotonic())
         while clock["t"] < options.duration - 1e-9 and simulator.get("diverged") != "true":
             executor.spin_once(timeout_sec=0.05)
+            _check_stop()
             progress(clock["t"])
             if clock["t"] != moved[0]:
                 moved = (clock["t"], time.monotonic())
@@ -223,6 +256,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
         deadline = time.monotonic() + 5.0
         while simulator.get("finished") != "true" and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+            _check_stop()
         if simulator.get("finished") != "true":
             raise RuntimeError("the simulator's final diagnostics did not arrive")
         summary = {"simulated_s": float(simulator.get("simulated_time", clock["t"])), "wall_s": wall,

@@ -13,9 +13,11 @@ timing law over ``duration`` seconds:
 the torque are continuous.  It engages only when the largest joint error exceeds
 ``threshold`` (the case study starts 10 mrad off its reference, which is the
 paper's modelling error, not a fault: the default threshold of 20 mrad leaves it alone).
+The controller core (:mod:`coop_control.controller_core`) decides when to engage it.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +26,16 @@ from coop_model.trajectory import quintic_timing
 
 from .laws import Reference
 
-__all__ = ["SoftStart"]
+__all__ = ["SoftStart", "check_soft_start"]
+
+
+def check_soft_start(duration: float, threshold: float) -> None:
+    """ValueError unless ``duration`` [s] is finite and > 0 and ``threshold`` [rad]
+    is >= 0 (infinite: never engage)."""
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f"soft start duration must be finite and > 0 s, got {duration!r}")
+    if not threshold >= 0.0:
+        raise ValueError(f"soft start threshold must be >= 0 rad (inf: never), got {threshold!r}")
 
 
 @dataclass
@@ -36,6 +47,9 @@ class SoftStart:
     offset: np.ndarray | None = None
     t0: float = 0.0
     engagements: int = 0
+
+    def __post_init__(self) -> None:
+        check_soft_start(self.duration, self.threshold)
 
     @property
     def active(self) -> bool:

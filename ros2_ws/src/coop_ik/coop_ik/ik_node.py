@@ -38,7 +38,7 @@ from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_model import schema
 from coop_model.parameters import CaseStudyParameters, ParameterError
 from coop_ros import topics
-from coop_ros.diagnostics import DiagnosticsMessage
+from coop_ros.diagnostics import DiagnosticsMessage, heartbeat
 from coop_ros.parameters import Rejections, declare_parameters, guard_parameter_updates
 from coop_ros.runtime import run_node
 
@@ -48,8 +48,6 @@ __all__ = ["IkNode", "trajectory_to_msg", "splice", "main"]
 
 #: a goal may start at most this long [s] after the current reference ends (or now)
 MAX_GOAL_LEAD = 60.0
-#: joints per arm on the graph's topics (JOINT_NAMES)
-ARM_JOINTS = len(JOINT_NAMES) // 2
 
 def trajectory_to_msg(plan: JointTrajectory, period: float) -> JointTrajectoryMsg:
     """The plan as one JointTrajectory message: stamp = the first sample's time, point k
@@ -106,11 +104,7 @@ class IkNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_ik", **kwargs)
         self._values = declare_parameters(self, "coop_ik")
-        self._shared = CaseStudyParameters.from_parameters(self._values)
-        if self._shared.arm.link_lengths.size != ARM_JOINTS:
-            raise ParameterError(f"parameter 'arm.link_lengths' must have {ARM_JOINTS} values, one per "
-                                 f"joint of each arm on the graph's topics ({', '.join(JOINT_NAMES)}), "
-                                 f"got {self._shared.arm.link_lengths.size}")
+        self._shared = CaseStudyParameters.for_graph(self._values)
         self._model = CooperativeModel.from_parameters(self._shared)
         self._planner = self._make_planner(self._values)
         self._rejected_parameters = guard_parameter_updates(
@@ -123,6 +117,7 @@ class IkNode(Node):
         self._publisher = self.create_publisher(JointTrajectoryMsg, topics.JOINT_REFERENCE,
                                                 topics.REFERENCE_QOS)
         self.create_subscription(PoseStamped, topics.OBJECT_GOAL, self._on_goal, 10)
+        self._heartbeat = heartbeat(self, self._publish_diagnostics)
         start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
         self.plan: JointTrajectory | None = None
         try:

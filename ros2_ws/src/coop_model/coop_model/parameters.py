@@ -12,6 +12,7 @@ several parameters together.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -40,6 +41,24 @@ __all__ = [
 
 class ParameterError(ValueError):
     """A parameter is missing or has a value that cannot be used."""
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML as ROS 2 reads parameter files: ``1e-3`` and ``1.0e+3`` are floats (PyYAML's
+    YAML 1.1 rules would read the first as a string)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^[-+]?(?:[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?|\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+               |[0-9][0-9_]*[eE][-+]?[0-9]+|\.(?:inf|Inf|INF)|[-+]\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""",
+               re.X),
+    list("-+0123456789."))
+
+
+def load_yaml(text: str) -> Any:
+    """A YAML document read as ROS 2 reads parameter files (:class:`_Loader`)."""
+    return yaml.load(text, Loader=_Loader)
 
 
 def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -74,7 +93,7 @@ def read_parameter_text(text: str, source: str) -> dict[str, dict[str, Any]]:
     ``source`` unless it is YAML mapping sections to ``ros__parameters`` mappings (and
     nothing else)."""
     try:
-        document = yaml.safe_load(text)
+        document = load_yaml(text)
     except yaml.YAMLError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ParameterError(f"{source}: not valid YAML ({first})") from exc
@@ -124,7 +143,7 @@ def check_parameter_file(path: str | Path, node_name: str | None = None,
     own = set(node_sections(node_name, namespace)) if node_name else set()
     problems: list[str] = []
     for section, values in read_parameter_document(path).items():
-        bare = section.lstrip("/")
+        bare = section.rstrip("/").split("/")[-1]    # /**/coop_sim, /robot2/coop_sim: coop_sim
         if section == "/**" or section in own:
             problems += schema.unknown_keys("/**", values)
         elif bare in schema.NODES:
@@ -139,11 +158,11 @@ def check_parameter_file(path: str | Path, node_name: str | None = None,
 
 @dataclass(frozen=True)
 class CommandLineParameters:
-    """The parameter sources of a node's command line, in command-line order: files
-    (``--params-file FILE``) and single values (``-p name:=value``, the value read as
-    YAML, as ROS 2 does).  The ROS 2 rule applies: a later source wins, whatever its
-    section; so ``--params-file F -p x:=1`` takes 1 for x even if F's node section
-    sets it."""
+    """The parameter sources of a node's command line: files (``--params-file FILE``)
+    and single values (``-p name:=value``, the value read as YAML, as ROS 2 does).
+    One rule: the files in command-line order (within a file, a node's own section
+    beats ``/**``), then every ``-p`` in order, whatever its place: ``-p x:=1
+    --params-file F`` takes 1 for x even if F sets it."""
 
     sources: tuple[tuple[str, Any], ...] = ()
 
@@ -156,13 +175,13 @@ class CommandLineParameters:
         where it came from (``parameter file F`` or ``-p``)."""
         sections = node_sections(node_name, namespace)
         values: dict[str, tuple[Any, str]] = {}
+        for path in self.files:
+            document = read_parameter_document(path)
+            for section in sections:
+                values.update({name: (item, f"parameter file {path}")
+                               for name, item in document.get(section, {}).items()})
         for kind, value in self.sources:
-            if kind == "file":
-                document = read_parameter_document(value)
-                for section in sections:
-                    values.update({name: (item, f"parameter file {value}")
-                                   for name, item in document.get(section, {}).items()})
-            else:
+            if kind == "param":
                 name, item = value
                 values[name] = (item, "-p")
         return values
@@ -217,7 +236,7 @@ def _parse_assignment(text: str) -> tuple[str, Any]:
     if not sep or not name or any(c.isspace() for c in name):
         raise ParameterError(f"-p {text!r}: expected name:=value")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = load_yaml(raw) if raw.strip() else ""
     except yaml.YAMLError:
         raise ParameterError(f"-p {text!r}: the value is not valid YAML") from None
     if isinstance(value, Mapping):
@@ -401,6 +420,19 @@ class CaseStudyParameters:
     def from_file(cls, path: str | Path, node_name: str | None = None) -> "CaseStudyParameters":
         """Load and validate the shared parameters of a parameter file."""
         return cls.from_parameters(load_parameter_file(path, node_name))
+
+    @classmethod
+    def for_graph(cls, params: Mapping[str, Any]) -> "CaseStudyParameters":
+        """:meth:`from_parameters` for a node of the ROS graph, whose topics carry three
+        joints per arm (``coop_model.cooperative.JOINT_NAMES``)."""
+        from .cooperative import JOINT_NAMES
+        shared = cls.from_parameters(params)
+        per_arm = len(JOINT_NAMES) // 2
+        if shared.arm.link_lengths.size != per_arm:
+            raise ParameterError(f"parameter 'arm.link_lengths' must have {per_arm} values, one per "
+                                 f"joint of each arm on the graph's topics ({', '.join(JOINT_NAMES)}), "
+                                 f"got {shared.arm.link_lengths.size}")
+        return shared
 
     @classmethod
     def defaults(cls) -> "CaseStudyParameters":

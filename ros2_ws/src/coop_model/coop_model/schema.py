@@ -339,8 +339,8 @@ def reference_markdown() -> str:
            "Generated from `coop_model/schema.py` (`python -m coop_model.schema --markdown`); "
            "a test checks that this page, the shipped `config/case_study.yaml`, the nodes' "
            "declarations and their validation agree.", "",
-           "Precedence (the ROS 2 rule): these defaults, then `--params-file` files in "
-           "command-line order, then `-p name:=value`; a later source wins.", ""]
+           "Precedence: these defaults, then `--params-file` files in command-line order, "
+           "then every `-p name:=value`, wherever it stands.", ""]
     for section in SECTIONS:
         title = "Shared by every node (`/**`)" if section == "/**" else f"`{section}`"
         out += [f"## {title}", "",

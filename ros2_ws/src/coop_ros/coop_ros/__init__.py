@@ -7,5 +7,7 @@ coop_model, coop_sim, coop_ik and coop_control):
 - :mod:`coop_ros.runtime`: a node's ``main`` (one-line start-up errors, signals) and
   the executor loop;
 - :mod:`coop_ros.diagnostics`: a refilled DiagnosticArray, a throttle for hot paths;
-- :mod:`coop_ros.polled`: a subscription read on demand instead of by an executor.
+- :mod:`coop_ros.polled`: a subscription read on demand instead of by an executor;
+- :mod:`coop_ros.peer_mode`: the check that the simulator and the controller run the
+  same ``mode``.
 """

@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import time
-from typing import Mapping
+from typing import Callable, Mapping
 
-__all__ = ["DiagnosticsMessage", "Throttle"]
+#: wall seconds between two diagnostics of an idle node (one waiting for its peers)
+HEARTBEAT_PERIOD = 1.0
+
+__all__ = ["DiagnosticsMessage", "Throttle", "heartbeat", "HEARTBEAT_PERIOD"]
 
 
 class DiagnosticsMessage:
@@ -49,3 +52,11 @@ class Throttle:
             return False
         self._next = now + self.period
         return True
+
+
+def heartbeat(node, publish: Callable[[], None], period: float = HEARTBEAT_PERIOD):
+    """A wall-clock timer that calls ``publish`` every ``period`` s, so that a node whose
+    diagnostics follow its work (states, goals) still shows on ``diagnostics`` while it
+    waits: it runs on the steady clock, whatever ``use_sim_time`` says."""
+    from rclpy.clock import Clock, ClockType
+    return node.create_timer(period, publish, clock=Clock(clock_type=ClockType.STEADY_TIME))

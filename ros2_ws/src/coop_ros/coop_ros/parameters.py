@@ -3,9 +3,10 @@ changes, refusal counts.
 
 - :func:`declare_parameters`: every parameter of a node's section declared with its
   descriptor (description, type, range, read-only) and its schema default, then the
-  command line's files and ``-p`` values in command-line order (the ROS 2 rule),
-  then the ``parameter_overrides`` given to the node; each value checked against
-  its declaration.
+  command line's files in command-line order, then its ``-p`` values
+  (:class:`coop_model.parameters.CommandLineParameters`), then the
+  ``parameter_overrides`` given to the node; each value checked against its
+  declaration.
 - :func:`guard_parameter_updates`: a run-time change is validated in the on-set
   callback (nothing changes if it is refused) and applied in the post-set callback;
   every refusal, rclpy's own included, is counted.

@@ -22,7 +22,7 @@ from coop_model.parameters import ParameterError, check_parameter_file, split_ro
 
 from .parameters import register_command_line
 
-__all__ = ["make_executor", "spin_until", "run_node"]
+__all__ = ["make_executor", "spin_until", "run_node", "ros_argument_error"]
 
 
 def make_executor(context=None):
@@ -43,11 +43,20 @@ def _one_line(exc: BaseException) -> str:
     return text[0].rstrip(",. ") if text else type(exc).__name__
 
 
+def ros_argument_error(exc: BaseException, args: list[str]) -> str:
+    """One line for rcl's refusal of ``args`` (an unknown flag, a malformed rule)."""
+    if type(exc).__name__ == "UnknownROSArgsError":
+        unknown = [a for a in args if a.startswith("-") and a in str(exc)]
+        return (f"unknown ROS argument(s) {', '.join(unknown) or _one_line(exc)} (known: "
+                f"-p name:=value, --params-file FILE, -r from:=to, --log-level LEVEL, -e ENCLAVE)")
+    return f"bad ROS arguments: {_one_line(exc)}"
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, shut down cleanly.
 
     The command line's ``--params-file`` files are checked first (readable, YAML, no
-    unknown section or key) and its parameters resolved by the ROS 2 rule
+    unknown section or key) and its parameters resolved (files, then -p)
     (:func:`declare_parameters`).  Returns 0 on a clean exit, 1 when the node cannot
     start (a bad parameter, file or ROS argument: one line names it); a node that sets
     its attribute ``exit_code`` (not None) ends the process with that status.
@@ -61,15 +70,19 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     try:
+        extra = rclpy.utilities.remove_ros_args(rcl_args)[1:]
+    except Exception as exc:  # rcl's argument parser: malformed ROS arguments
+        print(f"error: {ros_argument_error(exc, rcl_args)}", file=sys.stderr)
+        return 1
+    if extra:
+        print(f"error: unexpected argument(s) {' '.join(extra)}: a node takes its settings as "
+              f"ROS arguments, e.g. --ros-args -p duration:=1.0 (see docs/parameters.md)",
+              file=sys.stderr)
+        return 1
+    try:
         rclpy.init(args=rcl_args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl's UnknownROSArgsError / RCLError: bad ROS arguments
-        if type(exc).__name__ == "UnknownROSArgsError":
-            unknown = [a for a in rcl_args if a.startswith("-") and a in str(exc)]
-            print(f"error: unknown ROS argument(s) {', '.join(unknown) or _one_line(exc)} (known: "
-                  f"-p name:=value, --params-file FILE, -r from:=to, --log-level LEVEL, "
-                  f"-e ENCLAVE)", file=sys.stderr)
-        else:
-            print(f"error: bad ROS arguments: {_one_line(exc)}", file=sys.stderr)
+        print(f"error: {ros_argument_error(exc, rcl_args)}", file=sys.stderr)
         return 1
     register_command_line(rclpy.get_default_context(), command_line)
     stopping = threading.Event()
