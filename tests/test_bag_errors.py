@@ -1,5 +1,6 @@
-"""Missing, empty, truncated and foreign files: a clear error naming the file, from the
-API (BagError) and from the CLI (non-zero exit, one line, no traceback)."""
+"""Missing, empty, truncated and foreign files, and empty paths: a clear error naming
+the file, from the API (BagError) and from the CLI (non-zero exit, one line, no
+traceback)."""
 from __future__ import annotations
 
 import subprocess
@@ -8,10 +9,13 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from test_bag_helpers import COOP_BAG, ros_env
+from test_bag_helpers import COOP_BAG, assert_one_line_error, ros_env, run_cli
 from coop_bag.errors import BagError
+from coop_bag.provenance import read_parameters_file
+from coop_bag.reader import open_bag
 from coop_bag.series import series_from_bag
 from coop_bag.synthetic import SyntheticRun, write_synthetic_bag
+from coop_bag.writer import BagWriter
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +91,6 @@ def test_truncated_message_inside_a_bag_is_a_clear_error_naming_the_file(tmp_pat
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from coop_bag.qos import qos_to_dict, recording_qos
-    from coop_bag.writer import BagWriter
     from coop_model.cooperative import JOINT_NAMES
 
     path = tmp_path / "joint_space"
@@ -112,7 +115,6 @@ def test_empty_object_pose_topic_is_a_one_line_error_naming_the_file(tmp_path):
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from coop_bag.qos import qos_to_dict, recording_qos
-    from coop_bag.writer import BagWriter
     from coop_model.cooperative import JOINT_NAMES
 
     path = tmp_path / "joint_space"
@@ -128,3 +130,31 @@ def test_empty_object_pose_topic_is_a_one_line_error_naming_the_file(tmp_path):
     result = _cli_analyze(path, tmp_path)
     _assert_clear_error(result, path, "/object/pose holds no messages")
     assert result.returncode == 1 and len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, words", [
+    (["info", ""], "bag: an empty path (give a bag directory or an .mcap file)"),
+    (["recover", ""], "bag: an empty path"),
+    (["play", ""], "bag: an empty path"),
+    (["analyze", "", "--out", "out"], "bag: an empty path"),
+    (["analyze", "GOOD", "--out", ""], "output directory: an empty path (give a directory)"),
+    (["record", "-o", ""], "output: an empty path (give a new bag directory)"),
+    (["record", "-o", "new", "--params-file", ""], "--params-file: an empty path"),
+])
+def test_an_empty_path_is_refused_not_taken_for_the_current_directory(good_bag, tmp_path,
+                                                                      args, words):
+    """The repro: `info ''` answered ".: split bags (2 files) are not supported"."""
+    args = [str(good_bag) if a == "GOOD" else a for a in args]
+    line = assert_one_line_error(run_cli(*args, cwd=tmp_path), words)
+    assert line.startswith(f"coop_bag {args[0]}: error: ")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("call, words", [
+    (lambda: open_bag(""), "bag: an empty path"),
+    (lambda: BagWriter(""), "output: an empty path"),
+    (lambda: read_parameters_file(""), "--params-file: an empty path"),
+])
+def test_the_api_refuses_an_empty_path_too(call, words):
+    with pytest.raises(BagError, match=words):
+        call()

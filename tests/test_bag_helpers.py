@@ -41,10 +41,11 @@ def spinning(context: rclpy.Context, *nodes) -> Iterator[SingleThreadedExecutor]
         thread.join(timeout=5.0)
 
 
-def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    """``coop_bag ARGS`` in a subprocess (text output captured)."""
+def run_cli(*args: str, timeout: float = 60.0, cwd: Path | None = None
+            ) -> subprocess.CompletedProcess:
+    """``coop_bag ARGS`` in a subprocess (text output captured), in ``cwd`` if given."""
     return subprocess.run([COOP_BAG, *args], env=ros_env(), capture_output=True, text=True,
-                          timeout=timeout)
+                          timeout=timeout, cwd=cwd)
 
 
 def assert_one_line_error(result: subprocess.CompletedProcess, *words: str, code: int = 1) -> str:

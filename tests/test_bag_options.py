@@ -3,7 +3,10 @@ numbers (0, negative, nan, inf), bad topic names and impossible places with one 
 naming the option (or the cause) and its allowed range, exit status 1, no traceback,
 and before anything is created or started; the Python API (BagWriter, Recorder,
 Player) refuses the same before any file or node exists.  `record --duration` and
-`--switch-at/--switch-to` become the run's custom data."""
+`--switch-at/--switch-to` become the run's custom data.  ROS arguments run from
+--ros-args to `--` (or the end): rcl's refusal of one is one line too, and a coop_bag
+option among them is named.  `record` warns about each topic it was asked for that got
+no message; `play` refuses a start offset beyond the bag's duration."""
 from __future__ import annotations
 
 import math
@@ -14,11 +17,13 @@ from pathlib import Path
 import pytest
 import yaml
 
-from test_bag_helpers import COOP_BAG, assert_one_line_error, ros_env, run_cli, wait_for
+from test_bag_helpers import (COOP_BAG, assert_one_line_error, ros_env, run_cli, spinning,
+                              wait_for)
 from coop_bag.errors import BagError
 from coop_bag.metadata import DURATION_KEY, SWITCHES_KEY, run_custom_data
 from coop_bag.player import Player, parse_remaps
 from coop_bag.recorder import Recorder
+from coop_bag.qos import qos_to_dict, recording_qos
 from coop_bag.writer import BagWriter
 
 
@@ -89,6 +94,9 @@ def test_writer_api_refuses_bad_arguments_before_creating_anything(tmp_path, kwa
     ({"chunk_size": -1}, "chunk_size must be an integer"),
     ({"topics": ["bad name"]}, "topics: 'bad name' is not a valid ROS topic name"),
     ({"exclude": ["/x/"]}, "exclude: '/x/' is not a valid ROS topic name"),
+    ({"topics": ["/clock"], "exclude": ["clock"]},
+     "topics ['/clock'] minus exclude ['/clock'] leaves nothing to record"),
+    ({"topics": []}, "leaves nothing to record"),
 ])
 def test_recorder_api_refuses_bad_arguments_before_any_file_or_node(context, tmp_path, kwargs, words):
     import rclpy
@@ -197,3 +205,105 @@ def test_the_python_api_takes_the_same_custom_data(tmp_path):
     custom = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())[
         "rosbag2_bagfile_information"]["custom_data"]
     assert custom == data
+
+
+@pytest.fixture(scope="module")
+def two_seconds(tmp_path_factory) -> Path:
+    """Two messages, 2 s apart."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    path = tmp_path_factory.mktemp("options") / "two_seconds"
+    writer = BagWriter(path)
+    chatter = writer.add_topic("/chatter", "std_msgs/msg/String",
+                               [qos_to_dict(recording_qos(True, False, 10))])
+    for k in range(2):
+        writer.write(chatter, serialize_message(String(data=str(k))), (1 + 2 * k) * 1_000_000_000)
+    writer.close()
+    return path
+
+
+def test_play_refuses_a_start_offset_beyond_the_bags_duration(context, two_seconds):
+    """The repro: `play BAG --start-offset 100` on a 2 s bag "published 2 messages"."""
+    assert_one_line_error(run_cli("play", str(two_seconds), "--start-offset", "100"),
+                          "start_offset must be in [0, 2] s", str(two_seconds), "got 100.0")
+    with pytest.raises(BagError, match=r"start_offset must be in \[0, 2\] s .* got 2.5"):
+        Player(two_seconds, start_offset=2.5, context=context)
+    player = Player(two_seconds, start_offset=2.0, context=context)     # the last message
+    try:
+        assert player.message_count == 1
+    finally:
+        player.destroy_node()
+
+
+@pytest.mark.parametrize("ros_args, words", [
+    (["--bogus"], ["unknown ROS argument(s) ['--bogus']"]),
+    (["-p", "use_sim_time:=maybe"], ["use_sim_time", "'maybe'", "BOOL"]),
+    (["-r", "foo"], ["bad ROS arguments: Couldn't parse remap rule: '-r foo'"]),
+    (["-r", "a:=b", "--stop-after", "1"],
+     ["'--stop-after'", "run until '--'", "coop_bag options before --ros-args or after '--'"]),
+])
+@pytest.mark.parametrize("command", ["record", "play"])
+def test_bad_ros_arguments_are_one_line_errors_before_anything_starts(bag, tmp_path, command,
+                                                                       ros_args, words):
+    """The repro: a traceback (UnknownROSArgsError, InvalidParameterTypeException)."""
+    out = tmp_path / "bag"
+    head = ["record", "-o", str(out)] if command == "record" else ["play", str(bag)]
+    line = assert_one_line_error(run_cli(*head, "--ros-args", *ros_args), *words)
+    assert line.startswith(f"coop_bag {command}: error: ") and "/project/src" not in line
+    assert not out.exists()
+
+
+def test_ros_arguments_end_at_a_double_dash_and_the_help_says_so(tmp_path):
+    out = tmp_path / "bag"
+    result = run_cli("record", "-o", str(out), "--topics", "/bag_options/none", "--ros-args",
+                     "-r", "__node:=bag_options_recorder", "--", "--stop-after", "0.5")
+    assert result.returncode == 0, result.stderr
+    assert (out / "metadata.yaml").is_file()
+    for command in ("record", "play"):
+        text = " ".join(run_cli(command, "--help").stdout.split())
+        assert "follow --ros-args and run until '--' or the end of the line" in text, command
+
+
+def test_only_record_and_play_take_ros_arguments(bag, tmp_path):
+    assert_one_line_error(run_cli("info", str(bag), "--ros-args", "-r", "a:=b"),
+                          "info takes no ROS arguments")
+
+
+def test_record_warns_about_each_selected_topic_that_got_no_message(tmp_path):
+    """The repro: `record --topics /nonexistent` said "recorded 0 messages", no warning."""
+    out = tmp_path / "bag"
+    result = run_cli("record", "-o", str(out), "--topics", "/bag_options/nobody",
+                     "/bag_options/noone", "--stop-after", "0.5")
+    assert result.returncode == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    assert warnings == [f"coop_bag record: warning: no message recorded on {topic} (selected "
+                        f"with --topics): is it published, and spelled right?"
+                        for topic in ("/bag_options/nobody", "/bag_options/noone")]
+
+
+def test_a_selected_topic_that_got_messages_is_not_silent(context, tmp_path):
+    import rclpy
+    from std_msgs.msg import String
+
+    node = rclpy.create_node("bag_options_talker", context=context)
+    talker = node.create_publisher(String, "/bag_options/heard", 10)
+    recorder = Recorder(tmp_path / "bag", topics=["/bag_options/heard", "bag_options/silent"],
+                        exclude=["/bag_options/excluded"], context=context)
+    try:
+        with spinning(context, recorder, node):
+            assert wait_for(lambda: talker.get_subscription_count() > 0, 10)
+            talker.publish(String(data="hi"))
+            assert wait_for(lambda: recorder.message_counts().get("/bag_options/heard"), 10)
+        assert recorder.silent_topics() == ["/bag_options/silent"]
+    finally:
+        recorder.destroy_node()
+        node.destroy_node()
+
+
+def test_record_refuses_a_selection_its_exclusions_empty(tmp_path):
+    """The repro: `record --exclude /clock --topics /clock` recorded 0 messages, exit 0."""
+    out = tmp_path / "bag"
+    assert_one_line_error(run_cli("record", "-o", str(out), "--exclude", "/clock", "--topics",
+                                  "/clock"), "leaves nothing to record")
+    assert not out.exists()

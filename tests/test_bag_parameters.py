@@ -133,8 +133,10 @@ def test_an_old_bag_beside_it_gets_the_default_model_and_a_warning_everywhere(an
     np.testing.assert_allclose(laws[OLD.law]["steady_state"]["object_error"], OLD.error,
                                rtol=0, atol=1e-12)
     (warning,) = [line for line in result.stderr.splitlines() if "warning" in line]
-    assert warning.startswith(f"coop_bag analyze: warning: {OLD.law}: analysed with the "
-                              f"project's default nominal model: the bag carries no parameters")
+    assert warning == (f"coop_bag analyze: warning: {OLD.law}: analysed with the project's "
+                       f"default nominal model: the bag carries no parameters (recorded "
+                       f"without --params-file, or by an older version), so the object error "
+                       f"holds only if the run used the default parameters")
     assert LAW + ":" not in warning
     report = (out / "report.md").read_text().splitlines()
     assert report[0] == "**2 of 2 runs passed**"

@@ -1,7 +1,9 @@
 """`coop_bag recover` leaves a consistent bag: metadata.yaml rewritten from the
 recovered file (counts, start, duration, per-topic counts as rosbags reads them), the
 run marked `coop.recovered: "true"` with its custom data kept, and the original file
-untouched until its replacement is complete."""
+untouched until its replacement is complete.  A complete bag (footer and summary, and
+a metadata.yaml that agrees with them) is left untouched: "complete, nothing to
+recover", exit 0."""
 from __future__ import annotations
 
 import shutil
@@ -129,3 +131,42 @@ def test_a_recovered_run_is_reported_partial_and_judged_incomplete(complete, tmp
     first = (out / "report.md").read_text().splitlines()[0]
     assert first.startswith("**0 of 1 run passed") and "partial (recovered bag" in first
     assert "incomplete" in first
+
+
+@pytest.mark.parametrize("target", ["file", "directory"])
+def test_a_complete_bag_is_left_untouched(complete, tmp_path, target):
+    """The repro: `recover GOOD_BAG` rewrote a healthy bag and marked it coop.recovered."""
+    bag = tmp_path / complete.name
+    shutil.copytree(complete, bag)
+    before = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in bag.iterdir()}
+    path = next(bag.glob("*.mcap")) if target == "file" else bag
+    result = run_cli("recover", str(path))
+    assert (result.returncode, result.stdout, result.stderr) == (
+        0, f"{path}: complete, nothing to recover\n", "")
+    assert {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in bag.iterdir()} == before
+    summary = recover_bag(path)
+    assert summary["recovered"] is False and summary["stopped"] is None
+    assert summary["messages"] == _metadata(bag)["message_count"] > 0
+    assert RECOVERED_KEY not in _metadata(bag)["custom_data"]
+
+
+@pytest.mark.parametrize("damage", ["no metadata.yaml", "a stale message count",
+                                    "a stale topic count", "a stale duration"])
+def test_a_complete_file_whose_metadata_disagrees_is_recovered(complete, tmp_path, damage):
+    bag = tmp_path / complete.name
+    shutil.copytree(complete, bag)
+    document = yaml.safe_load((bag / "metadata.yaml").read_text())
+    info = document["rosbag2_bagfile_information"]
+    if damage == "no metadata.yaml":
+        (bag / "metadata.yaml").unlink()
+    else:
+        if damage == "a stale message count":
+            info["message_count"] += 1
+        elif damage == "a stale topic count":
+            info["topics_with_message_count"][0]["message_count"] += 1
+        else:
+            info["duration"]["nanoseconds"] += 1
+        (bag / "metadata.yaml").write_text(yaml.safe_dump(document))
+    assert recover_bag(bag)["recovered"] is True
+    _assert_consistent_for_rosbags(bag)
+    assert _metadata(bag)["custom_data"][RECOVERED_KEY] == "true"

@@ -1,9 +1,9 @@
 """A verdict per run from its bag alone (coop_model.verdict): what passes (the paper's
 joint-space run included), what fails and why (diverged, non-finite, incomplete,
 missed commands, saturated, unsettled), the thresholds as options, switched runs
-named by their laws, the report's first line, and the exit status of
-`coop_bag analyze` (0 all passed, 2 a run failed, after writing everything; 1 bad
-input)."""
+named by their laws, two runs of one law by their bag directories, the report's first
+line, and the exit status of `coop_bag analyze` (0 all passed, 2 a run failed, after
+writing everything; 1 bad input)."""
 from __future__ import annotations
 
 import json
@@ -18,6 +18,7 @@ from test_bag_helpers import assert_one_line_error, run_cli
 from coop_bag.analysis import analyze, nominal_model
 from coop_bag.errors import BagError
 from coop_bag.metadata import DURATION_KEY, SWITCHES_KEY
+from coop_bag.runinfo import run_names
 from coop_bag.synthetic import SyntheticRun, write_synthetic_bag
 from coop_model.verdict import VerdictThresholds
 
@@ -208,13 +209,42 @@ def test_a_switched_run_is_analysed_beside_a_plain_run_of_its_first_law(bags, tm
         "joint_space", SWITCHED_NAME}
 
 
-def test_two_plain_runs_of_one_law_fail_clearly_naming_both_bags(bags, tmp_path):
+def test_two_runs_of_one_law_are_named_by_their_bag_directories(bags, tmp_path):
+    """The repro: `analyze rec1 C/object_space` refused two runs named 'object_space'."""
+    rec1, other = tmp_path / "rec1", tmp_path / "C" / "object_space"
+    shutil.copytree(bags["clean"], rec1)
+    shutil.copytree(bags["clean"], other)
     out = tmp_path / "out"
-    with pytest.raises(BagError, match="two runs named 'joint_space'"):
-        analyze([bags["paper_joint"], bags["missed"]], out, figures=False)
-    result = run_cli("analyze", str(bags["paper_joint"]), str(bags["missed"]), "--out", str(out))
-    assert_one_line_error(result, "two runs named 'joint_space'", str(bags["paper_joint"]),
-                          str(bags["missed"]), "distinct --law names")
+    result = run_cli("analyze", str(rec1), str(other), str(bags["paper_joint"]), "--out",
+                     str(out), "--no-figures")
+    assert result.returncode == 0, result.stderr
+    names = ["object_space (rec1)", "object_space (C/object_space)", "joint_space"]
+    assert list(json.loads((out / "metrics.json").read_text())["laws"]) == names
+    assert [line.split(":")[0] for line in result.stdout.splitlines()[:3]] == names
+    report = (out / "report.md").read_text()
+    for name, bag in zip(names, (rec1, other, bags["paper_joint"])):
+        assert f"| {name} |" in report and f"### {name}\n\n" in report
+        assert f"- bag: {bag}" in report
+    again = analyze([other, rec1], tmp_path / "again", figures=False)["laws"]
+    assert list(again) == ["object_space (C/object_space)", "object_space (rec1)"]
+
+
+@pytest.mark.parametrize("names, paths, expected", [
+    (["a", "a"], ["/x/rec1", "/x/C/a"], ["a (rec1)", "a (C/a)"]),
+    (["a", "a", "b"], ["/p/q/run", "/r/q/run", "/s/run"], ["a (p/q/run)", "a (r/q/run)", "b"]),
+    (["a", "b"], ["/x/run", "/y/run"], ["a", "b"]),
+])
+def test_run_names_use_the_shortest_end_of_the_bag_paths_that_tells_them_apart(
+        names, paths, expected):
+    assert run_names(names, paths) == expected
+
+
+def test_one_bag_given_twice_is_a_one_line_error(bags, tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(BagError, match="is given twice"):
+        analyze([bags["missed"], bags["missed"]], out, figures=False)
+    assert_one_line_error(run_cli("analyze", str(bags["missed"]), f"{bags['missed']}/", "--out",
+                                  str(out)), str(bags["missed"]), "is given twice")
     assert not out.exists()
 
 

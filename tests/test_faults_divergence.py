@@ -43,7 +43,7 @@ from test_faults_helpers import VENV_BIN, Listener, StatusProbe, start_node
 
 COARSE = {"control_period": 0.1}
 #: no controller: every step is the fallback, and at once
-BRAKING_ONLY = {**COARSE, "command_timeout": 0.001}
+BRAKING_ONLY = {**COARSE, "command_timeout": 0.001, "wait_for_controller": False}
 DIVERGES_AT = 0.9          # the last good state of the braking-only run
 REACH = 0.9 + 0.105        # each arm's links plus the true object radius [m]
 BASES = np.array([[0.0, 0.0], [1.0, 0.0]])

@@ -264,7 +264,7 @@ def test_ik_gain_change_at_run_time_takes_effect(fresh):
 def test_command_timeout_change_at_run_time_takes_effect(context, fresh):
     """A lock-step simulator with nobody commanding and a long timeout waits; once the
     timeout is lowered at run time it steps on the fallback (counting missed commands)."""
-    sim = fresh("sim", command_timeout=60.0, duration=0.005)
+    sim = fresh("sim", command_timeout=60.0, duration=0.005, wait_for_controller=False)
     executor = make_executor(context)
     executor.add_node(sim)
     try:

@@ -12,13 +12,21 @@
   ``window`` before the switch time (samples with t_s - window <= t < t_s).
 - Every run gets its verdict (:mod:`coop_bag.verdicts`) under ``thresholds``.
 - The nominal model of a run is the one its controller believed: the parameters its
-  bag carries (:mod:`coop_bag.provenance`); a bag without them (an older bag) is
-  analysed with the project's default model, and metrics.json, the report and the
-  CLI say so.
+  bag carries (:mod:`coop_bag.provenance`); a bag without them (recorded without
+  ``--params-file``, or by an older version) is analysed with the project's default
+  model, and metrics.json, the report and the CLI say so.
+- Runs are named by :func:`coop_bag.runinfo.run_names`: two runs of one law by the
+  law and their bag directories.
+- The results replace only what is recognisably an earlier analysis
+  (:func:`coop_bag.outputs.check_results_directory`), and are written into a hidden
+  directory beside them first, then renamed into place: a link is never followed.
 """
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -26,13 +34,15 @@ import numpy as np
 
 from coop_model.angles import wrap_angle
 from coop_model.kinetostatics import absolute_relative
-from coop_model.parameters import CaseStudyParameters
+from coop_model.parameters import CaseStudyParameters, ParameterError
 from coop_model.verdict import VerdictThresholds
 
+from .checks import path_argument
 from .errors import BagError
+from .outputs import check_results_directory
 from .provenance import recorded_parameters
 from .reader import open_bag
-from .runinfo import RunInfo, run_info
+from .runinfo import RunInfo, run_info, run_names
 from .series import RunSeries, series_from_bag
 from .verdicts import verdict_entry
 
@@ -64,8 +74,8 @@ def model_warning(document: dict[str, Any]) -> str | None:
     if not names:
         return None
     return (f"{', '.join(names)}: analysed with the project's default nominal model: the "
-            f"bag carries no parameters (an older bag), so the object error holds only if "
-            f"the run used the default parameters")
+            f"bag carries no parameters (recorded without --params-file, or by an older "
+            f"version), so the object error holds only if the run used the default parameters")
 
 
 def interpolate_reference(series: RunSeries, times: np.ndarray) -> np.ndarray:
@@ -165,28 +175,64 @@ def metrics_document(runs: Iterable[RunSeries], model: Any | None = None,
     for run in runs:
         if run.law in laws:
             raise BagError(f"two runs named {run.law!r} ({sources[run.law]} and {run.source}); "
-                           f"record them with distinct --law names")
+                           f"give each run a name of its own")
         sources[run.law] = run.source
         err = errors.get(run.law) if errors else None
         laws[run.law] = metrics_from_series(run, model, err)
     return {"laws": laws}
 
 
+def _write_results(out: Path, document: dict[str, Any], runs: list[RunSeries],
+                   errors: dict[str, np.ndarray], figures: bool) -> None:
+    """metrics.json, the figures and report.md into a hidden directory in ``out``, then
+    each renamed into place (replacing a file, never following a link)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=".coop_bag-analysis-", dir=out))
+        try:
+            (staging / "metrics.json").write_text(json.dumps(document, indent=2) + "\n",
+                                                  encoding="utf-8")
+            names: list[str] = []
+            if figures:
+                from .figures import write_figures
+                names = write_figures(runs, errors, staging)
+            from .report import report_markdown
+            (staging / "report.md").write_text(report_markdown(document, runs, names),
+                                               encoding="utf-8")
+            for name in ["metrics.json", *names, "report.md"]:
+                os.replace(staging / name, out / name)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+    except OSError as exc:
+        raise BagError(f"cannot write results to {out}: {exc.strerror or exc}") from None
+
+
 def analyze(bags: Iterable[str | Path], out_dir: str | Path, *, figures: bool = True,
-            thresholds: VerdictThresholds | None = None) -> dict[str, Any]:
+            thresholds: VerdictThresholds | None = None, force: bool = True) -> dict[str, Any]:
     """Read ``bags``, judge every run under ``thresholds`` (default
     :class:`VerdictThresholds`), write metrics.json, report.md and the figures into
     ``out_dir``; returns the metrics document (``document["laws"][name]["verdict"]``;
-    ``["model"]`` is :data:`RECORDED_MODEL` or :data:`DEFAULT_MODEL`)."""
+    ``["model"]`` is :data:`RECORDED_MODEL` or :data:`DEFAULT_MODEL`).
+
+    ``out_dir`` is checked before any bag is read (BagError): an earlier analysis in it
+    is replaced only with ``force`` (the CLI's ``--force``; default True for callers
+    that checked it themselves, as ``case_study all`` does), and a file that is not
+    this project's, or a link, never."""
+    out = path_argument(out_dir, "output directory", "a directory")
+    try:
+        check_results_directory(out, force)
+    except ParameterError as exc:
+        raise BagError(str(exc)) from None
     thresholds = VerdictThresholds() if thresholds is None else thresholds
     opened = [open_bag(b) for b in bags]
     if not opened:
         raise BagError("no bags given")
     infos = [run_info(bag) for bag in opened]
+    names = run_names([info.name for info in infos], [bag.path for bag in opened])
     recorded = [recorded_parameters(bag) for bag in opened]
     default = nominal_model() if any(p is None for p in recorded) else None
     models = [default if p is None else nominal_model(p) for p in recorded]
-    runs = [series_from_bag(bag, info.name) for bag, info in zip(opened, infos)]
+    runs = [series_from_bag(bag, name) for bag, name in zip(opened, names)]
     errors = {r.law: object_error(r, m) for r, m in zip(runs, models)}
     document = metrics_document(runs, errors=errors)
     for bag, info, run, parameters in zip(opened, infos, runs, recorded):
@@ -194,16 +240,5 @@ def analyze(bags: Iterable[str | Path], out_dir: str | Path, *, figures: bool = 
         entry.update(verdict_entry(bag, info, entry["steady_state"]["object_error"], thresholds))
         entry["switches"] = switch_metrics(run, errors[run.law], info)
         entry["model"] = DEFAULT_MODEL if parameters is None else RECORDED_MODEL
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
-        names: list[str] = []
-        if figures:
-            from .figures import write_figures
-            names = write_figures(runs, errors, out)
-        from .report import report_markdown
-        (out / "report.md").write_text(report_markdown(document, runs, names), encoding="utf-8")
-    except OSError as exc:
-        raise BagError(f"cannot write results to {out}: {exc.strerror or exc}") from None
+    _write_results(out, document, runs, errors, figures)
     return document

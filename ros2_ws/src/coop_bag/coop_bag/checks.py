@@ -1,18 +1,19 @@
 """Allowed ranges of the numeric options (API keywords and CLI flags alike): never nan
-or inf, whole numbers where a count is meant.  Checked before anything is created.
-The ranges of every option live here, so that the CLI can describe them in its help
-without importing the ROS modules."""
+or inf, whole numbers where a count is meant; and no empty path.  Checked before
+anything is created.  The ranges of every option live here, so that the CLI can
+describe them in its help without importing the ROS modules."""
 from __future__ import annotations
 
 import math
 import numbers
 from dataclasses import dataclass
+from pathlib import Path
 
 from .errors import BagError
 
 __all__ = ["Range", "CHUNK_SIZE", "CHUNK_INTERVAL", "FREE_BYTES", "QUEUE_DEPTH",
            "DISCOVERY_PERIOD", "RATE", "START_OFFSET", "START_DELAY", "TICK", "SECONDS",
-           "SWITCH_TIME", "COUNT"]
+           "SWITCH_TIME", "COUNT", "path_argument"]
 
 
 def _text(bound: float) -> str:
@@ -75,3 +76,11 @@ SECONDS = Range(0.0, open_low=True)
 SWITCH_TIME = Range(0.0)
 #: counts (e.g. of a bag's diagnostics)
 COUNT = Range(0, integer=True)
+
+
+def path_argument(path: str | Path, what: str, kind: str) -> Path:
+    """``path`` as a Path; BagError naming ``what`` when it is the empty string (which
+    Path would take for the current directory).  ``kind`` says what to give instead."""
+    if not str(path):
+        raise BagError(f"{what}: an empty path (give {kind})")
+    return Path(path)

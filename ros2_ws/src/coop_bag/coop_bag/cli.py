@@ -2,11 +2,15 @@
 
     coop_bag record -o DIR [--topics T ...] [--law LAW] [--duration S]
                     [--switch-at T --switch-to LAW] [--params-file FILE] [--use-sim-time]
-                    [--ros-args ...]
+                    [--ros-args ROS_ARG ... [--]]
     coop_bag play BAG [--rate R] [--start-offset S] [--topics T ...] [--remap OLD:=NEW ...]
-    coop_bag analyze BAG [BAG ...] --out DIR [--position-tolerance M ...]
+                  [--ros-args ROS_ARG ... [--]]
+    coop_bag analyze BAG [BAG ...] --out DIR [--force] [--position-tolerance M ...]
     coop_bag recover BAG
     coop_bag info BAG
+
+ROS arguments run from --ros-args to the next '--' or the end of the line: coop_bag
+options go before --ros-args or after '--'.
 
 Exit status: 0 done; 1 bad input or an expected failure (a bad option value, a
 missing, truncated or foreign file, an existing output, an unwritable place, a full
@@ -31,6 +35,7 @@ from .checks import (CHUNK_INTERVAL, CHUNK_SIZE, QUEUE_DEPTH, RATE, SECONDS, STA
                      START_OFFSET, SWITCH_TIME, Range)
 from .errors import BagError
 from .metadata import run_custom_data
+from .rosargs import ROS_ARGS_HELP, check_ros_args, split_ros_args
 
 __all__ = ["main", "build_parser"]
 
@@ -62,9 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="coop_bag", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    rec = sub.add_parser("record", help="record topics into a new bag (node coop_recorder)")
+    rec = sub.add_parser("record", help="record topics into a new bag (node coop_recorder)",
+                         epilog=ROS_ARGS_HELP)
     rec.add_argument("-o", "--output", required=True, help="new bag directory")
-    rec.add_argument("--topics", nargs="+", help="topics to record (default: every topic)")
+    rec.add_argument("--topics", nargs="+", help="topics to record (default: every topic; "
+                                                 "a warning names each that got no message)")
     rec.add_argument("--exclude", nargs="+", default=[], help="topics not to record")
     rec.add_argument("--law", help="control law of the run (custom_data coop.control_law)")
     rec.add_argument("--duration", type=_number(SECONDS), metavar="SECONDS",
@@ -95,12 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--stop-after", type=_number(SECONDS), metavar="SECONDS",
                      help=f"stop after this many wall-clock seconds; {SECONDS.describe()}")
 
-    play = sub.add_parser("play", help="republish a bag with its timing (node coop_player)")
+    play = sub.add_parser("play", help="republish a bag with its timing (node coop_player)",
+                          epilog=ROS_ARGS_HELP)
     play.add_argument("bag")
     play.add_argument("--rate", type=_number(RATE), default=1.0,
                       help=f"playback speed factor; {RATE.describe()} (default %(default)s)")
     play.add_argument("--start-offset", type=_number(START_OFFSET), default=0.0,
-                      help=f"skip this much [s]; {START_OFFSET.describe()} (default %(default)s)")
+                      help=f"skip this much [s]; {START_OFFSET.describe()}, at most the bag's "
+                           "duration (default %(default)s)")
     play.add_argument("--topics", nargs="+", help="topics to replay (default: all)")
     play.add_argument("--remap", nargs="+", action="extend", default=[], metavar="OLD:=NEW")
     play.add_argument("--no-clock", action="store_true", help="do not publish /clock")
@@ -112,11 +121,15 @@ def build_parser() -> argparse.ArgumentParser:
                                          "with a verdict per run (exit 2 when one failed)")
     ana.add_argument("bags", nargs="+")
     ana.add_argument("--out", required=True, help="output directory")
+    ana.add_argument("--force", action="store_true",
+                     help="replace the metrics.json, report.md and figures of an earlier "
+                          "analysis in --out (never other files)")
     ana.add_argument("--no-figures", action="store_true")
     add_threshold_arguments(ana)
 
     recover = sub.add_parser("recover", help="rewrite an unfinished bag into a complete one "
-                                             "(marked coop.recovered)")
+                                             "(marked coop.recovered); a complete bag is left "
+                                             "untouched")
     recover.add_argument("bag")
 
     info = sub.add_parser("info", help="summary of a bag")
@@ -151,6 +164,7 @@ def _ros_init(ros_args: list[str]) -> None:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    check_ros_args(ros_args)
     rclpy.init(args=["coop_bag", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
 
 
@@ -192,8 +206,12 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
             recorder.close()
             error = recorder.error
             counts = recorder.message_counts()
+            silent = recorder.silent_topics()
             recorder.destroy_node()
         print(f"recorded {sum(counts.values())} messages to {args.output}", file=sys.stderr)
+        for topic in silent:
+            print(f"coop_bag record: warning: no message recorded on {topic} (selected with "
+                  f"--topics): is it published, and spelled right?", file=sys.stderr)
         if error is not None:
             raise error
     finally:
@@ -232,7 +250,8 @@ def _analyze(args: argparse.Namespace) -> int:
         thresholds = thresholds_from_arguments(args)
     except ValueError as exc:
         raise BagError(str(exc)) from None
-    document = analyze(args.bags, args.out, figures=not args.no_figures, thresholds=thresholds)
+    document = analyze(args.bags, args.out, figures=not args.no_figures, thresholds=thresholds,
+                       force=args.force)
     warning = model_warning(document)
     if warning:
         print(f"coop_bag analyze: warning: {warning}", file=sys.stderr)
@@ -255,6 +274,9 @@ def _recover(args: argparse.Namespace) -> int:
     from .recover import recover_bag
 
     result = recover_bag(args.bag)
+    if not result["recovered"]:
+        print(f"{args.bag}: complete, nothing to recover")
+        return 0
     print(f"recovered {result['messages']} messages into {args.bag}, marked coop.recovered "
           f"(read stopped at: {result['stopped']})")
     return 0
@@ -285,13 +307,12 @@ def _info(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``coop_bag`` console script."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args: list[str] = []
-    if "--ros-args" in argv:
-        index = argv.index("--ros-args")
-        argv, ros_args = argv[:index], argv[index:]
-    args = build_parser().parse_args(argv)
+    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(own)
     try:
+        if ros_args and args.command not in ("record", "play"):
+            raise BagError(f"{args.command} takes no ROS arguments (--ros-args is for record "
+                           f"and play)")
         if args.command == "record":
             return _record(args, ros_args)
         if args.command == "play":

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import yaml
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
@@ -54,8 +55,9 @@ class Player(Node):
     """Replay ``bag`` (directory or .mcap) once.
 
     ``done`` turns true after the last message; ``published`` counts per output topic.
-    Bad arguments raise BagError (naming the argument and its range) before the node
-    exists.
+    Bad arguments (``start_offset`` beyond the bag's duration among them) raise
+    BagError (naming the argument and its range) before the node exists; a parameter
+    the node refuses (a ROS argument ``-p use_sim_time:=maybe``) raises BagError too.
     """
 
     def __init__(self, bag: str | Path, *, rate: float = 1.0, start_offset: float = 0.0,
@@ -70,7 +72,15 @@ class Player(Node):
         remapped = {valid_topic(old, "remap"): valid_topic(new, "remap")
                     for old, new in (remap or {}).items()}
         self.bag = open_bag(bag)
-        super().__init__(node_name, **node_kwargs)
+        stats = self.bag.statistics
+        length = stats.message_end_time - stats.message_start_time if stats.message_count else 0
+        if round(start_offset * 1e9) > length:
+            raise BagError(f"start_offset must be in [0, {length * 1e-9:.9g}] s (the duration "
+                           f"of {self.bag.mcap_path}), got {start_offset}")
+        try:
+            super().__init__(node_name, **node_kwargs)
+        except ParameterException as exc:    # e.g. --ros-args -p use_sim_time:=maybe
+            raise BagError(f"{node_name}: bad parameter: {exc}") from None
         self.rate = float(rate)
         self.remap = remapped
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if clock else None

@@ -26,6 +26,7 @@ from mcap.records import Attachment
 
 from coop_model.parameters import CaseStudyParameters, ParameterError, node_sections, read_parameter_text
 
+from .checks import path_argument
 from .errors import BagError
 
 if TYPE_CHECKING:
@@ -77,7 +78,8 @@ def read_parameters_file(path: str | Path) -> str:
     """The text of a parameter file to record, checked as :func:`check_parameters`."""
     source = f"--params-file {path}"
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = path_argument(path, "--params-file", "a ROS 2 parameter file").read_text(
+            encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         reason = getattr(exc, "strerror", None) or exc
         raise BagError(f"{source}: cannot read it ({reason})") from None

@@ -1,10 +1,10 @@
 """Reading bags: locating and validating the MCAP file of a bag, and fast access to
 the serialized messages of chosen topics.
 
-Validation gives a :class:`BagError` naming the file for the expected failures: a
-missing path, an empty file, a file that is not MCAP, an MCAP file that is not a ROS 2
-bag (profile), and a truncated file (no footer: the recorder was killed; run
-``coop_bag recover``).  Messages are taken straight from the decompressed chunks
+Validation gives a :class:`BagError` naming the file for the expected failures: an
+empty or missing path, an empty file, a file that is not MCAP, an MCAP file that is
+not a ROS 2 bag (profile), and a truncated file (no footer: the recorder was killed;
+run ``coop_bag recover``).  Messages are taken straight from the decompressed chunks
 (located through the summary's chunk indexes) without building a record object per
 message; only the wanted channels are sliced out.
 """
@@ -19,6 +19,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Schema
 
+from .checks import path_argument
 from .errors import BagError
 from .metadata import LAW_KEY, METADATA_FILE, read_metadata
 from .topics import absolute_topic
@@ -46,7 +47,7 @@ def _decompressor(compression: str, path: Path):
 
 def resolve_mcap(path: str | Path) -> tuple[Path, Path | None]:
     """(MCAP file, bag directory or None) of a bag directory or a bare .mcap file."""
-    path = Path(path)
+    path = path_argument(path, "bag", "a bag directory or an .mcap file")
     if not path.exists():
         raise BagError(f"{path}: no such file or directory")
     if path.is_dir():

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
@@ -45,8 +46,10 @@ class Recorder(Node):
     ``coop.control_law`` (what ``coop_bag analyze`` names the run by);
     ``parameters_yaml``, the run's resolved parameter file (text), as the attachment
     ``parameters.yaml`` (the analysis's nominal model).  Bad arguments
-    (topic names, queue depth, discovery period, and what :class:`BagWriter` checks)
-    raise BagError before any file or ROS entity exists.
+    (topic names, a selection that ``exclude`` empties, queue depth, discovery period,
+    and what :class:`BagWriter` checks) raise BagError before any file or ROS entity
+    exists; a parameter the node refuses (a ROS argument ``-p use_sim_time:=maybe``)
+    raises BagError and leaves no bag.
     """
 
     def __init__(self, output: str | Path, *, topics: Iterable[str] | None = None,
@@ -58,6 +61,9 @@ class Recorder(Node):
                  parameters_yaml: str | None = None, **node_kwargs: Any) -> None:
         wanted = None if topics is None else {valid_topic(t, "topics") for t in topics}
         excluded = {valid_topic(t, "exclude") for t in exclude}
+        if wanted is not None and not wanted - excluded:
+            raise BagError(f"topics {sorted(wanted)} minus exclude {sorted(excluded)} leaves "
+                           f"nothing to record: select at least one topic that is not excluded")
         QUEUE_DEPTH.check("queue_depth", queue_depth)
         DISCOVERY_PERIOD.check("discovery_period", discovery_period)
         custom = dict(custom_data or {})
@@ -70,7 +76,11 @@ class Recorder(Node):
         overrides = list(node_kwargs.pop("parameter_overrides", []))
         if use_sim_time:
             overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))
-        super().__init__(node_name, parameter_overrides=overrides, **node_kwargs)
+        try:
+            super().__init__(node_name, parameter_overrides=overrides, **node_kwargs)
+        except ParameterException as exc:    # e.g. --ros-args -p use_sim_time:=maybe
+            self.writer.discard()
+            raise BagError(f"{node_name}: bad parameter: {exc}") from None
         self._wanted = wanted
         self._exclude = excluded
         self._depth = int(queue_depth)
@@ -208,6 +218,14 @@ class Recorder(Node):
         """Messages written per topic so far."""
         with self._lock:
             return self.writer.topic_counts()
+
+    def silent_topics(self) -> list[str]:
+        """The topics selected by name (``topics``, not excluded) of which no message
+        was written so far, sorted; none when every topic is recorded."""
+        if self._wanted is None:
+            return []
+        counts = self.message_counts()
+        return sorted(t for t in self._wanted - self._exclude if not counts.get(t))
 
     def close(self) -> dict[str, Any]:
         """Stop subscribing, write what is queued, finish the bag; returns its metadata."""

@@ -9,6 +9,10 @@ and its custom data gain ``coop.recovered: "true"``: the run may be incomplete.
 The run's parameters (attachment ``parameters.yaml``) and its ``coop.software``
 record are kept: the writer puts both at the start of the file, before any chunk.
 An older bag without a software record gets the recovering installation's.
+
+A complete bag (footer and summary present, and a ``metadata.yaml`` beside the file
+that lists only it with the summary's message counts, start and duration) is left
+untouched: there is nothing to recover.
 """
 from __future__ import annotations
 
@@ -22,12 +26,15 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from .errors import BagError
-from .metadata import METADATA_FILE, RECOVERED_KEY, read_metadata
+from .metadata import METADATA_FILE, RECOVERED_KEY, build_metadata, read_metadata
 from .provenance import SOFTWARE_RECORD, parameters_text
-from .reader import MCAP_MAGIC, resolve_mcap
+from .reader import MCAP_MAGIC, BagFile, open_bag, resolve_mcap
 from .writer import BagWriter
 
-__all__ = ["recover_bag", "scan_unfinished", "Unfinished"]
+__all__ = ["recover_bag", "scan_unfinished", "complete_bag", "Unfinished"]
+
+#: what metadata.yaml must say as its MCAP file's summary does, for a complete bag
+_SUMMARISED = ("relative_file_paths", "message_count", "starting_time", "duration")
 
 
 @dataclass
@@ -95,13 +102,48 @@ def _listed_custom_data(bag_dir: Path, file_name: str) -> dict[str, str]:
     return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
 
 
+def _topic_counts(info: dict[str, Any]) -> dict[str, Any] | None:
+    """{topic: message count} of a metadata.yaml mapping, None when malformed."""
+    try:
+        return {t["topic_metadata"]["name"]: t["message_count"]
+                for t in info.get("topics_with_message_count") or []}
+    except (TypeError, KeyError):
+        return None
+
+
+def complete_bag(mcap_path: Path) -> BagFile | None:
+    """The bag of ``mcap_path`` when it needs no recovery: the file has its footer and
+    summary (with statistics), and the metadata.yaml beside it lists only this file,
+    with the summary's message counts (in all and per topic), start and duration;
+    else None."""
+    try:
+        bag = open_bag(mcap_path)
+        info = read_metadata(mcap_path.parent)
+    except BagError:
+        return None
+    stats = bag.statistics
+    if stats is None:       # no statistics record: nothing to check metadata.yaml against
+        return None
+    expected = build_metadata([(mcap_path.name, stats.message_start_time, stats.message_end_time,
+                                stats.message_count)], [], None)["rosbag2_bagfile_information"]
+    return bag if (all(info.get(key) == expected[key] for key in _SUMMARISED)
+                   and _topic_counts(info) == bag.message_counts()) else None
+
+
 def recover_bag(path: str | Path) -> dict[str, Any]:
-    """Rewrite the bag at ``path`` (directory or .mcap) in place; returns a summary
-    ``{"messages": n, "topics": {...}, "stopped": reason}``."""
+    """Rewrite the bag at ``path`` (directory or .mcap) in place, unless it is complete
+    (:func:`complete_bag`: then it is left untouched); returns a summary
+    ``{"recovered": bool, "messages": n, "topics": {...}, "stopped": reason}``
+    (``stopped`` is None for a complete bag)."""
     mcap_path, _ = resolve_mcap(path)
     size = mcap_path.stat().st_size
     if size == 0:
         raise BagError(f"{mcap_path}: empty file, nothing to recover")
+    complete = complete_bag(mcap_path)
+    if complete is not None:
+        counts = complete.message_counts()
+        return {"recovered": False, "messages": sum(counts.values()), "topics": counts,
+                "stopped": None}
     bag_dir = mcap_path.parent
     listed = _listed_custom_data(bag_dir, mcap_path.name)
     found = scan_unfinished(mcap_path)
@@ -133,5 +175,5 @@ def recover_bag(path: str | Path) -> dict[str, Any]:
         raise
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return {"messages": writer.message_count, "topics": writer.topic_counts(),
-            "stopped": found.stopped}
+    return {"recovered": True, "messages": writer.message_count,
+            "topics": writer.topic_counts(), "stopped": found.stopped}

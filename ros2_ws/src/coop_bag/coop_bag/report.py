@@ -81,9 +81,8 @@ def report_markdown(document: dict[str, Any], runs: Sequence[RunSeries],
     """Markdown text of the report for a metrics document."""
     laws = document["laws"]
     warning = model_warning(document)
-    lines = [headline(document), ""]
-    if warning:
-        lines += [f"**Warning: {warning}.**", ""]
+    # the title within the first four lines: what tells outputs this report is ours
+    lines = [headline(document), ""] + ([f"**Warning: {warning}.**"] if warning else [])
     lines += [REPORT_TITLE, "",
               "Steady state = mean over the last 0.2 s of each run; object error = desired "
               "(the run's nominal kinematics of its joint reference) minus measured pose. SI units.", "",

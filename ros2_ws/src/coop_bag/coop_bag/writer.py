@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 from mcap.writer import CompressionType, Writer
 
-from .checks import CHUNK_INTERVAL, CHUNK_SIZE, FREE_BYTES
+from .checks import CHUNK_INTERVAL, CHUNK_SIZE, FREE_BYTES, path_argument
 from .errors import BagError
 from .metadata import (TopicRecord, build_metadata, dump_metadata, parse_run_data,
                        write_metadata)
@@ -112,7 +112,7 @@ class BagWriter:
                  min_free_bytes: int = MIN_FREE_BYTES, file_name: str | None = None,
                  parameters_yaml: str | None = None,
                  software: Mapping[str, str] | None = None) -> None:
-        self.path = Path(path)
+        self.path = path_argument(path, "output", "a new bag directory")
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self.custom_data.pop(PARAMETERS_KEY, None)
         if parameters_yaml is not None:
@@ -283,3 +283,9 @@ class BagWriter:
         """Close the file without a summary (what a crash leaves; for tests)."""
         self.closed = True
         self._file.close()
+
+    def discard(self) -> None:
+        """Close the file and delete the bag directory it created (a recording that
+        could not start)."""
+        self.abort()
+        shutil.rmtree(self.path, ignore_errors=True)

@@ -59,6 +59,10 @@ coop_sim:
     duration: 0.0
     # start stepping at once (false: wait for ~/start)
     autostart: true
+    # lock-step: before its first command, wait for a controller (on effort_commands, holding a joint_reference) instead of stepping on the fallback
+    wait_for_controller: true
+    # at the end of a run with a duration, print a summary line and end the process with status 0 (false: stay up)
+    exit_on_finish: true
     # lock-step: wall seconds to wait for a command before the fallback [s]
     command_timeout: 1.0
     # simulated seconds the last command is held when commands stop, before braking [s]

@@ -75,7 +75,9 @@ class InProcessGraph:
                                                                 **self.controller})
                                     if self.with_controller else None)
             self.extras = [self._track(factory(self.context)) for factory in self.extra_nodes]
+            # without a controller the simulator steps on its fallback from the start
             self.sim_node = self._add(SimNode, {"autostart": False, "duration": self.duration,
+                                                "wait_for_controller": self.with_controller,
                                                 **self.sim})
         except BaseException:
             self.close()

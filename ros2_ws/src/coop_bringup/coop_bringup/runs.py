@@ -166,7 +166,8 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
     commands = {
         "coop_ik": ["ik_node", {"use_sim_time": True, **options.ik}],
         "coop_controller": ["controller_node", dict(options.controller)],
-        "coop_sim": ["sim_node", {"autostart": False, **options.sim}],
+        # the runner stops the simulator itself, once it has read its final report
+        "coop_sim": ["sim_node", {"autostart": False, "exit_on_finish": False, **options.sim}],
     }
     if record:
         commands["coop_recorder"] = ["coop_bag", {}]

@@ -41,7 +41,7 @@ from .laws import ControlLaw, LawOutput, Measurement, Reference
 from .soft_start import SoftStart, check_soft_start
 
 __all__ = ["MAX_REFERENCE_POSITION", "MAX_REFERENCE_VELOCITY", "MAX_REFERENCE_ACCELERATION",
-           "RECENT_COMMANDS", "IN_CONTROL_TOLERANCE", "ANSWERED", "WAITING", "REFUSED",
+           "RECENT_COMMANDS", "IN_CONTROL_TOLERANCE", "MAX_REFERENCE_LAG", "ANSWERED", "WAITING", "REFUSED",
            "JointReference", "LawRefused", "law_output", "ControllerCore"]
 
 #: Bounds of an accepted joint reference.  Positions: one turn either way [rad]; every
@@ -56,6 +56,8 @@ MAX_REFERENCE_ACCELERATION = 1e4
 RECENT_COMMANDS = 20
 #: largest difference [N m] between an applied torque and one of our commands
 IN_CONTROL_TOLERANCE = 1e-9
+#: a state stamped this long [s] after the reference's end is on another clock
+MAX_REFERENCE_LAG = 60.0
 #: what :meth:`ControllerCore.update` did (``ControllerCore.outcome``)
 ANSWERED, WAITING, REFUSED = "answered", "waiting", "refused"
 
@@ -115,6 +117,22 @@ class JointReference:
     def __len__(self) -> int:
         return len(self.q)
 
+    @property
+    def end_ns(self) -> int:
+        """The time of the plan's last point."""
+        return self.t0_ns + (len(self.q) - 1) * self.dt_ns
+
+    def clock_mismatch(self, stamp_ns: int) -> str | None:
+        """Why a state stamped ``stamp_ns`` cannot be on this plan's clock (more than a
+        period before its start, or :data:`MAX_REFERENCE_LAG` after its end: a
+        wall-clock plan on a simulated-time graph, or the other way round), or None."""
+        if self.t0_ns - self.dt_ns <= stamp_ns <= self.end_ns + MAX_REFERENCE_LAG * 1e9:
+            return None
+        return (f"joint_reference covers t = {self.t0_ns * 1e-9:.3f} s to {self.end_ns * 1e-9:.3f} s "
+                f"but the joint states are stamped t = {stamp_ns * 1e-9:.3f} s: the IK and the "
+                f"simulator run on different clocks (in lock-step every node must follow the "
+                f"simulator's /clock: use_sim_time:=true on the IK)")
+
     def sample(self, stamp_ns: int) -> Reference:
         """The sample for a state stamped ``stamp_ns``: round((t - t0) / dt), held
         outside the plan."""
@@ -165,6 +183,9 @@ class ControllerCore:
         self.refused = 0
         self.law_switches = 0
         self.outcome, self.reason, self.soft_started = WAITING, "no state yet", False
+        #: why the states and the reference are on different clocks (the first state
+        #: that showed it; None while they agree)
+        self.clock_mismatch: str | None = None
 
     @property
     def law(self) -> ControlLaw:
@@ -193,6 +214,7 @@ class ControllerCore:
         if joints != self._recent.shape[1]:
             raise ValueError(f"joint_reference has {joints} joints, the controller {self._recent.shape[1]}")
         self.reference = reference
+        self.clock_mismatch = None
 
     def set_soft_start(self, duration: float, threshold: float) -> None:
         """Soft-start settings (theory.md §10); a soft start under way keeps its shift."""
@@ -225,6 +247,8 @@ class ControllerCore:
             wrenches = None
         elif wrenches is None and self.lock_step:
             return self._none(WAITING, "waiting for the wrist wrenches of this state")
+        if self.clock_mismatch is None:
+            self.clock_mismatch = reference.clock_mismatch(stamp_ns)
         t = stamp_ns * 1e-9
         sample = reference.sample(stamp_ns)
         soft = self.soft_start

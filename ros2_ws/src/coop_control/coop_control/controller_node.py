@@ -147,6 +147,7 @@ class ControllerNode(Node):
         self._subscribe_wrenches(self.core.law)
         self._error = Vector3Stamped()
         self._error.header.frame_id = "world"
+        self._clock_reported = False      # the reference's clock mismatch was reported
         self._heartbeat = heartbeat(self, lambda: self._publish_diagnostics(self._stamp()))
         self.get_logger().info(f"{self._mode} controller, law {self.core.law.name}")
 
@@ -239,6 +240,8 @@ class ControllerNode(Node):
             self.get_logger().error(f"joint_reference rejected ({kept}): {exc}")
             self._publish_diagnostics(self._stamp())
             return
+        self._clock_reported = False
+        self._publish_diagnostics(self._stamp())   # "reference: received", for the simulator
         self._answer()
 
     def _on_state(self, data: bytes) -> None:
@@ -289,6 +292,10 @@ class ControllerNode(Node):
         started = time.perf_counter()
         stamp_ns = state.stamp_ns
         output = core.update(stamp_ns, state.q, state.qd, state.effort, self._tip_wrenches(stamp_ns))
+        if core.clock_mismatch is not None and not self._clock_reported:
+            self._clock_reported = True          # once, loudly: the log and diagnostics
+            self.get_logger().error(core.clock_mismatch)
+            self._publish_diagnostics(_time(stamp_ns))
         if core.soft_started:
             self.get_logger().warning(
                 f"taking control {np.max(np.abs(core.soft_start.offset)):.3f} rad off the reference: "
@@ -347,9 +354,12 @@ class ControllerNode(Node):
             (p50,) = self._compute_us.percentiles(50)
             values["compute_us_p50"] = f"{p50:.1f}"
             values["compute_us_max"] = f"{self._compute_us.max():.1f}"
+        values["reference_clock"] = core.clock_mismatch or "agrees"
         level, message = DiagnosticStatus.OK, f"law {law}"
         if self._peer.mismatch:
             level, message = DiagnosticStatus.ERROR, f"law {law}; {self._peer.message}"
+        elif core.clock_mismatch is not None:
+            level, message = DiagnosticStatus.WARN, f"law {law}; {core.clock_mismatch}"
         elif refused:
             level, message = DiagnosticStatus.WARN, f"law {law}; {refused} inputs refused"
         self._pub_diag.publish(self._diagnostics.fill(stamp, level, message, values))

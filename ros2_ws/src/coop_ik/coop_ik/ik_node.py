@@ -31,6 +31,7 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 
@@ -102,7 +103,12 @@ class IkNode(Node):
     """The inverse-kinematics node (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("coop_ik", **kwargs)
+        # on the simulator's clock unless told otherwise (-p use_sim_time:=false, e.g. for
+        # a real-time graph): a lock-step graph has one clock, the simulator's /clock
+        overrides = list(kwargs.pop("parameter_overrides", None) or [])
+        if not any(p.name == "use_sim_time" for p in overrides):
+            overrides.insert(0, Parameter("use_sim_time", value=True))
+        super().__init__("coop_ik", parameter_overrides=overrides, **kwargs)
         self._values = declare_parameters(self, "coop_ik")
         self._shared = CaseStudyParameters.for_graph(self._values)
         self._model = CooperativeModel.from_parameters(self._shared)

@@ -174,6 +174,11 @@ NODES: dict[str, tuple[Parameter, ...]] = {
         _p("duration", "double", 0.0, "s", "simulated seconds to run, then stop (0: until stopped)",
            minimum=0.0, maximum=1e6),
         _p("autostart", "bool", True, "", "start stepping at once (false: wait for ~/start)"),
+        _p("wait_for_controller", "bool", True, "", "lock-step: before its first command, wait "
+           "for a controller (on effort_commands, holding a joint_reference) instead of "
+           "stepping on the fallback"),
+        _p("exit_on_finish", "bool", True, "", "at the end of a run with a duration, print a "
+           "summary line and end the process with status 0 (false: stay up)"),
         _p("command_timeout", "double", 1.0, "s", "lock-step: wall seconds to wait for a command "
            "before the fallback", minimum=1e-4, maximum=60.0, positive=True, mutable_on=("coop_sim",)),
         _p("hold_timeout", "double", 0.05, "s", "simulated seconds the last command is held when "

@@ -29,6 +29,8 @@ class PeerMode:
         self._node, self._own, self._own_mode, self._peer = node, own, own_mode, peer
         self._on_change = on_change
         self.peer_mode = UNSEEN
+        #: the peer's newest diagnostics values (key -> value)
+        self.values: dict[str, str] = {}
         node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  topics.STREAM_QOS)
 
@@ -46,7 +48,8 @@ class PeerMode:
         for status in msg.status:
             if status.name != self._peer:
                 continue
-            mode = next((kv.value for kv in status.values if kv.key == "mode"), None)
+            self.values = {kv.key: kv.value for kv in status.values}
+            mode = self.values.get("mode")
             if mode is None or mode == self.peer_mode:
                 continue
             self.peer_mode = mode

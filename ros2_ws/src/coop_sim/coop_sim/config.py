@@ -27,6 +27,8 @@ class SimConfig:
     mode: str
     duration: float
     autostart: bool
+    wait_for_controller: bool
+    exit_on_finish: bool
     command_timeout: float
     hold_timeout: float
     brake_damping: np.ndarray
@@ -44,6 +46,7 @@ class SimConfig:
                 raise ParameterError(f"parameter '{parameter.name}' is missing")
         return cls(shared=shared, true_radius=own["true_radius"], mode=own["mode"],
                    duration=own["duration"], autostart=own["autostart"],
+                   wait_for_controller=own["wait_for_controller"], exit_on_finish=own["exit_on_finish"],
                    command_timeout=own["command_timeout"], hold_timeout=own["hold_timeout"],
                    brake_damping=np.array(own["brake_damping"]),
                    effort_limit=np.array(own["effort_limit"]),

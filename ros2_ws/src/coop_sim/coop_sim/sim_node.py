@@ -58,7 +58,7 @@ from std_srvs.srv import Trigger
 from coop_model.cooperative import JOINT_NAMES
 from coop_model.rolling import RollingSamples
 from coop_ros import topics
-from coop_ros.diagnostics import DiagnosticsMessage, Throttle
+from coop_ros.diagnostics import HEARTBEAT_PERIOD, DiagnosticsMessage, Throttle, heartbeat
 from coop_ros.parameters import declare_parameters, guard_parameter_updates
 from coop_ros.peer_mode import PeerMode
 from coop_ros.polled import PolledSubscription
@@ -73,6 +73,8 @@ __all__ = ["SimNode", "main"]
 
 #: exit status of a run with a duration that diverged
 DIVERGED_EXIT_CODE = 2
+#: wall seconds between two "waiting for ..." log lines
+WAITING_LOG_PERIOD = 5.0
 #: wall seconds a diverged run waits for its last diagnostics to be acknowledged
 FINAL_DIAGNOSTICS_TIMEOUT = 1.0
 
@@ -104,6 +106,9 @@ class SimNode(Node):
         self._running = False
         self._waiting_since = 0.0
         self._wall_start = 0.0
+        #: lock-step, before the first command: what the simulator waits for (None: nothing)
+        self.waiting_for: str | None = None
+        self._waiting_log = Throttle(WAITING_LOG_PERIOD)
 
         self._topics = StateTopics(self)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.STREAM_QOS)
@@ -119,6 +124,7 @@ class SimNode(Node):
                                              topics.command_qos(), "command_reader")
         self._peer = PeerMode(self, "coop_sim", config.mode, "coop_controller",
                               lambda: self._publish_diagnostics(self._stamp()))
+        self._heartbeat = heartbeat(self, self._publish_idle_diagnostics)
         for name, action in (("emergency_stop", self.emergency_stop), ("release", self.release),
                              ("start", self.start)):
             self.create_service(Trigger, f"~/{name}", self._trigger(action))
@@ -182,13 +188,36 @@ class SimNode(Node):
         return {reason: self._gate.rejected[reason] for reason in REJECTION_REASONS}
 
     def start(self) -> str:
-        """Publish the initial state and start stepping (``~/start``)."""
+        """Publish the initial state and start stepping (``~/start``); in lock-step, once
+        a controller is there (:meth:`_controller_missing`)."""
         if self._running:
             return "already running"
         self._running = True
         self._wall_start = time.monotonic()
-        self._publish_state()
+        if self._controller_missing() is None:
+            self._publish_state()
         return "started"
+
+    def _controller_missing(self) -> str | None:
+        """Lock-step, before the first command: what is missing for a controller to
+        answer the first state (a subscriber on joint_states, a publisher on
+        effort_commands, a controller holding a reference), or None."""
+        if (self._config.mode != "lock_step" or not self._config.wait_for_controller
+                or self._plant.fresh_steps or self._last_applied_ns >= 0):
+            self.waiting_for = None
+            return None
+        if not self._topics.joints.get_subscription_count() or \
+                not self.count_publishers(topics.EFFORT_COMMANDS):
+            why = "a controller on effort_commands"
+        elif self._peer.values.get("reference") != "received":
+            why = "joint_reference (the controller holds none: is the IK running?)"
+        else:
+            self.waiting_for = None
+            return None
+        if why != self.waiting_for or self._waiting_log.ready():
+            self.get_logger().info(f"waiting for {why}")
+        self.waiting_for = why
+        return why
 
     def emergency_stop(self) -> str:
         """Brake the arms from the next step on, until :meth:`release` (``~/emergency_stop``)."""
@@ -261,6 +290,11 @@ class SimNode(Node):
     def _lock_step_watchdog(self) -> None:
         if not self._running or self._plant.finished:
             return
+        if self.waiting_for is not None or self._published_ns < 0:
+            if self._controller_missing() is None:     # it came: (re)send the state
+                self.get_logger().info("controller found: stepping")
+                self._publish_state()
+            return
         if time.monotonic() - self._waiting_since > self._config.command_timeout:
             self._advance(None)
 
@@ -274,10 +308,26 @@ class SimNode(Node):
 
     def _advance(self, command: np.ndarray | None) -> None:
         """One period with ``command`` (None: none came), then the new state out."""
-        if self._plant.advance(command):
-            self._publish_state()
-        else:
+        if not self._plant.advance(command):
             self._end_diverged()
+            return
+        self._publish_state()
+        if self._plant.finished:
+            self._end_finished()
+
+    def _end_finished(self) -> None:
+        """The run reached ``duration``: one summary line, and with ``exit_on_finish``
+        the process ends with status 0 once the last messages are out."""
+        plant, actuation = self._plant, self._plant.actuation
+        wall = max(time.monotonic() - self._wall_start, 1e-9)
+        self.get_logger().info(
+            f"finished: {plant.simulator.t:.3f} s simulated in {wall:.2f} s wall (real-time factor "
+            f"{plant.simulator.t / wall:.2f}), {actuation.missed} missed, "
+            f"{sum(self._gate.rejected.values())} rejected, {actuation.saturation_steps} saturated commands")
+        if self._config.exit_on_finish:
+            for publisher in (self._topics.joints, self._pub_diag):
+                publisher.wait_for_all_acked(Duration(seconds=FINAL_DIAGNOSTICS_TIMEOUT))
+            self.exit_code = 0
 
     def _end_diverged(self) -> None:
         """Report the end at the last good state (module docstring): one error line, the
@@ -315,6 +365,14 @@ class SimNode(Node):
             self._publish_diagnostics(Time(sec=sec, nanosec=nanosec))
         self._waiting_since = time.monotonic()
 
+    def _publish_idle_diagnostics(self) -> None:
+        """The heartbeat: diagnostics while no step publishes them (waiting for a
+        controller, for ~/start, or stopped)."""
+        if self._config.mode == "lock_step" and self._running and not self._plant.finished:
+            self._controller_missing()
+        if time.monotonic() - self._waiting_since >= HEARTBEAT_PERIOD or self.waiting_for is not None:
+            self._publish_diagnostics(self._stamp())
+
     def _publish_diagnostics(self, stamp: Time) -> None:
         plant, sim, actuation = self._plant, self._plant.simulator, self._plant.actuation
         wall = max(time.monotonic() - self._wall_start, 1e-9)
@@ -332,6 +390,7 @@ class SimNode(Node):
             "saturation_steps": str(actuation.saturation_steps),
             "realtime_factor": f"{sim.t / wall:.3f}",
             "finished": str(plant.finished).lower(),
+            "waiting_for": self.waiting_for or ("~/start" if not self._running else "nothing"),
             "diverged": str(self.diverged).lower(),
             "rejected_parameters": str(self._rejected_parameters.count),
             "last_rejection": str(self._last_rejection) or "none",
@@ -355,8 +414,12 @@ class SimNode(Node):
             level, message = DiagnosticStatus.WARN, "missed, rejected or saturated commands"
         elif self._rejected_parameters.count:
             level, message = DiagnosticStatus.WARN, "refused parameter changes"
+        if self.waiting_for is not None and level == DiagnosticStatus.OK:
+            message = f"waiting for {self.waiting_for}"
+        elif not self._running:
+            message = "waiting for ~/start"
         if plant.finished:
-            message = "finished; " + message
+            message = "finished" + ("" if message == "running" else "; " + message)
         self._pub_diag.publish(self._diagnostics.fill(stamp, level, message, values))
 
 

@@ -32,7 +32,7 @@ class StateTopics:
     def __init__(self, node: Node) -> None:
         qos = topics.STREAM_QOS
         self._codec = cdr.JointStateCodec(JOINT_NAMES)
-        self._joints = node.create_publisher(JointState, topics.JOINT_STATES, qos)
+        self.joints = node.create_publisher(JointState, topics.JOINT_STATES, qos)
         self._tips = [node.create_publisher(WrenchStamped, name, qos) for name in topics.TIP_WRENCHES]
         self._internal = node.create_publisher(WrenchStamped, topics.INTERNAL_WRENCH, qos)
         self._pose = node.create_publisher(PoseStamped, topics.OBJECT_POSE, qos)
@@ -74,7 +74,7 @@ class StateTopics:
                 force, torque = msg.wrench.force, msg.wrench.torque
                 force.x, force.y, torque.z = float(wrench[0]), float(wrench[1]), float(wrench[2])
                 publisher.publish(msg)
-        self._joints.publish(self._codec.encode(stamp_ns, state.q, state.qd, sim.torque))
+        self.joints.publish(self._codec.encode(stamp_ns, state.q, state.qd, sim.torque))
         if self._pose in subscribed:
             pose = self._msg_pose
             pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec

@@ -1,0 +1,103 @@
+"""The nodes started by hand, as the README tells a user: ``ik_node``,
+``controller_node --ros-args -p control_law:=object_space``, ``sim_node --ros-args -p
+duration:=2.0`` and ``coop_bag record``, each its own OS process with only the shipped
+parameters, in any order.  The simulator waits for its controller, the run reaches
+the goal with no missed command, the simulator ends by itself (status 0) with its
+summary line, and the bag holds every one of the 2001 states.  A reference on the
+wrong clock is reported loudly."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from coop_bringup.processes import stop_processes
+
+VENV_BIN = Path(sys.executable).parent
+GOAL = (0.3, 0.3)
+
+COMMANDS = {
+    "ik": ["ik_node"],
+    "controller": ["controller_node", "--ros-args", "-p", "control_law:=object_space"],
+    "sim": ["sim_node", "--ros-args", "-p", "duration:=2.0"],
+}
+
+
+def start(name: str, argv: list[str], logs: Path) -> subprocess.Popen:
+    log = (logs / f"{name}.log").open("w")
+    return subprocess.Popen([str(VENV_BIN / argv[0]), *argv[1:]], stdin=subprocess.DEVNULL,
+                            stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ))
+
+
+def last_pose_and_state_count(bag: Path) -> tuple[tuple[float, float], int]:
+    """Read with rosbags (an independent reader): the last object pose, the states."""
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        poses = [c for c in reader.connections if c.topic == "/object/pose"]
+        last = None
+        for connection, _, raw in reader.messages(connections=poses):
+            last = reader.deserialize(raw, connection.msgtype).pose.position
+        states = sum(1 for _ in reader.messages(
+            connections=[c for c in reader.connections if c.topic == "/joint_states"]))
+    return (last.x, last.y), states
+
+
+def run_by_hand(order: list[str], tmp_path: Path, pause: float = 2.0) -> dict:
+    """Start the nodes in ``order`` (with the recorder first), ``pause`` s apart; wait for
+    the simulator to end by itself; stop the rest."""
+    bag = tmp_path / "bag"
+    processes = {"recorder": start("recorder", ["coop_bag", "record", "--output", str(bag),
+                                                "--law", "object_space", "--duration", "2.0",
+                                                "--use-sim-time"], tmp_path)}
+    try:
+        for name in order:
+            time.sleep(pause)
+            processes[name] = start(name, COMMANDS[name], tmp_path)
+        sim = processes["sim"]
+        sim.wait(timeout=180)
+        time.sleep(0.5)
+        processes["recorder"].send_signal(signal.SIGINT)
+        processes["recorder"].wait(timeout=60)
+    finally:
+        stop_processes(processes.values())
+    logs = {name: (tmp_path / f"{name}.log").read_text(errors="replace") for name in processes}
+    pose, states = last_pose_and_state_count(bag)
+    return {"sim_code": sim.returncode, "logs": logs, "pose": pose, "states": states}
+
+
+@pytest.mark.parametrize("order", [["ik", "controller", "sim"], ["sim", "ik", "controller"],
+                                   ["ik", "sim", "controller"]],
+                         ids=["readme_order", "simulator_first", "controller_last"])
+def test_any_start_order_reaches_the_goal_and_the_simulator_ends_by_itself(tmp_path, order):
+    result = run_by_hand(order, tmp_path)
+    sim_log = result["logs"]["sim"]
+    assert result["sim_code"] == 0, sim_log[-2000:]
+    (summary,) = [line for line in sim_log.splitlines() if "finished:" in line]
+    assert "2.000 s simulated" in summary and ", 0 missed, 0 rejected," in summary
+    assert math.dist(result["pose"], GOAL) < 1e-3, result["pose"]
+    assert result["states"] == 2001
+    if order[0] == "sim":
+        assert "waiting for" in sim_log
+
+
+def test_a_reference_on_the_wall_clock_is_reported_loudly(tmp_path):
+    """The IK told to stamp with wall time on a lock-step (simulated-time) graph."""
+    processes = {"ik": start("ik", ["ik_node", "--ros-args", "-p", "use_sim_time:=false"], tmp_path),
+                 "controller": start("controller", COMMANDS["controller"], tmp_path),
+                 "sim": start("sim", ["sim_node", "--ros-args", "-p", "duration:=0.2"], tmp_path)}
+    try:
+        processes["sim"].wait(timeout=180)
+    finally:
+        stop_processes(processes.values())
+    log = (tmp_path / "controller.log").read_text(errors="replace")
+    errors = [line for line in log.splitlines() if "[ERROR]" in line and "different clocks" in line]
+    assert len(errors) == 1, log[-2000:]
+    assert "joint_reference covers t = 17" in errors[0] and "stamped t = 0.000 s" in errors[0]
