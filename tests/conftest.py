@@ -1,5 +1,5 @@
 """Test-session isolation: every pytest run gets its own ROS 2 domain on localhost only,
-set before any test imports rclpy (docs/architecture.md, Environment)."""
+set before any test imports rclpy."""
 import os
 import random
 

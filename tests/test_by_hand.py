@@ -101,3 +101,28 @@ def test_a_reference_on_the_wall_clock_is_reported_loudly(tmp_path):
     errors = [line for line in log.splitlines() if "[ERROR]" in line and "different clocks" in line]
     assert len(errors) == 1, log[-2000:]
     assert "joint_reference covers t = 17" in errors[0] and "stamped t = 0.000 s" in errors[0]
+
+
+def test_a_second_simulator_against_the_same_ik_and_controller_gives_the_same_run(tmp_path):
+    processes = {"ik": start("ik", COMMANDS["ik"], tmp_path),
+                 "controller": start("controller", COMMANDS["controller"], tmp_path)}
+    try:
+        finals = []
+        for run in ("first", "second"):
+            bag = tmp_path / run
+            recorder = start(f"recorder_{run}", ["coop_bag", "record", "--output", str(bag),
+                                                 "--use-sim-time"], tmp_path)
+            processes[f"recorder_{run}"] = recorder
+            time.sleep(2.0)
+            sim = processes[f"sim_{run}"] = start(f"sim_{run}", COMMANDS["sim"], tmp_path)
+            assert sim.wait(timeout=180) == 0
+            time.sleep(0.5)
+            recorder.send_signal(signal.SIGINT)
+            recorder.wait(timeout=60)
+            finals.append(last_pose_and_state_count(bag))
+    finally:
+        stop_processes(processes.values())
+    (first_pose, first_states), (second_pose, second_states) = finals
+    assert first_states == second_states == 2001
+    assert second_pose == first_pose                     # lock-step: the same run, bit for bit
+    assert math.dist(second_pose, GOAL) < 1e-3

@@ -1,5 +1,5 @@
 """Closed-loop inverse kinematics on absolute and relative variables (coop_ik.clik,
-case-study.md section 4), checked against the nominal model's forward kinematics."""
+docs/theory.md §5), checked against the nominal model's forward kinematics."""
 from __future__ import annotations
 
 import numpy as np
@@ -122,7 +122,7 @@ def test_reference_acceleration_is_the_time_derivative_of_the_clik_law(trajector
 
 
 def test_case_study_ends_with_arm1_elbow_well_above_the_singularity_threshold(trajectory):
-    """Arm 1 legitimately ends with sin q2 ~ -0.26 (case-study.md section 7)."""
+    """Arm 1 legitimately ends with sin q2 ~ -0.26 (docs/theory.md §13)."""
     final = np.sin(trajectory.q[-1][1])
     assert -0.3 < final < -0.2
     assert abs(final) > 4 * SINGULARITY_THRESHOLD

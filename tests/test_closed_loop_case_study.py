@@ -140,7 +140,7 @@ def test_unknown_law_is_rejected_before_running(params):
 @pytest.mark.parametrize("law", ["joint_space", "object_space"])
 def test_perfect_model_internal_force_vanishes_by_8s(runs, law):
     """Simulated radius = nominal 0.1: no kinematic mismatch, so h_i -> 0 (13), (17).
-    The object-space law settles slowly (time constant ~0.5 s, case-study.md §7)."""
+    The object-space law settles slowly (time constant ~0.5 s, docs/theory.md §13)."""
     run = runs(law, NOMINAL)
     assert np.max(np.linalg.norm(run.internal_wrench[final_window(run)], axis=1)) < 1e-3
 

@@ -98,7 +98,8 @@ def test_reference_beyond_a_bound_is_refused_naming_point_joint_and_bound(contro
     assert controller.core.reference is kept
     assert controller.rejected_references == 1
     reason = controller.last_rejection
-    assert reason.startswith(f"joint_reference: joint_reference point 1 asks {name} for a {field} of ")
+    article = "an" if field[0] in "aeiou" else "a"
+    assert reason.startswith(f"joint_reference: joint_reference point 1 asks {name} for {article} {field} of ")
     assert reason.endswith(f" {unit}") and "beyond the bound of ±" in reason
 
 

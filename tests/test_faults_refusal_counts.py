@@ -228,7 +228,8 @@ def test_sim_counts_a_refused_parameter_change_and_reports_it_at_warn(rig):
 
 
 def test_sim_reports_the_newest_rejected_command_as_last_rejection(rig):
-    sim = rig.add(SimNode, autostart=False, duration=0.002, command_timeout=30.0)
+    sim = rig.add(SimNode, autostart=False, duration=0.002, command_timeout=30.0,
+                  wait_for_controller=False)
     publisher = rig.probe.create_publisher(JointState, "effort_commands", RELIABLE)
     rig.spin_until(lambda: publisher.get_subscription_count() >= 1, "effort_commands discovery")
     sim.start()

@@ -65,7 +65,7 @@ def test_model_clik_and_force_law_share_the_absolute_pose(model, params):
         assert centre.tobytes() == x_a[:2].tobytes() and phi == float(x_a[2])
         np.testing.assert_array_equal(tips, model.tip_poses(q))
     # the planner starts from x_a of q_start by default
-    planner = ClikPlanner(model, params.control_period)
+    planner = ClikPlanner(model, params.control_period, 500.0)
     plan = planner.plan(params.initial_joint_positions, (0.3, 0.3, 0.5), 0.05)
     assert plan.object_pose[0].tobytes() == model.absolute_object_pose(
         params.initial_joint_positions).tobytes()
@@ -145,7 +145,7 @@ def test_inverse_kinematics_and_clik_report_unreachable_poses_with_one_message(m
     assert str(ik.value) == arm.out_of_reach("tip pose (5, 0, 0)", *arm.wrist(5.0, 0.0, 0.0)[:2])
     assert str(ik.value) == ("tip pose (5, 0, 0) is out of reach: the wrist would be 4.9 m from "
                              "the base, reachable range is [0.2, 0.8] m")
-    planner = ClikPlanner(model, params.control_period)
+    planner = ClikPlanner(model, params.control_period, 500.0)
     with pytest.raises(IkError) as clik:
         planner.plan(params.initial_joint_positions, (1.2, 0.5, 0.0), 0.5)
     assert str(clik.value).startswith("arm 1: the object pose ")

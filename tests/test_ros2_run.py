@@ -25,7 +25,7 @@ PACKAGES = ("coop_model", "coop_sim", "coop_ik", "coop_control", "coop_bag", "co
 EXECUTABLES = [("coop_sim", "sim_node"), ("coop_ik", "ik_node"), ("coop_control", "controller_node"),
                ("coop_bag", "coop_bag"), ("coop_bringup", "case_study")]
 #: Per executable: its node name, topics it publishes and topics it subscribes
-#: (docs/architecture.md, The graph).
+#: (docs/architecture.md §3).
 NODE_TOPICS = {
     ("coop_sim", "sim_node"): ("coop_sim", {"/joint_states", "/clock", "/diagnostics", "/object/pose",
                                             "/object/twist", "/object/internal_wrench",

@@ -1,5 +1,5 @@
 """The closed-chain simulator core against invariants: energy, constraints, statics,
-symmetry (case-study.md §6), and its handling of bad input."""
+symmetry (docs/theory.md §4), and its handling of bad input."""
 import numpy as np
 import pytest
 

@@ -91,7 +91,7 @@ def test_unwritable_output_directory_is_a_clear_error(tmp_path, capsys):
     blocker.write_text("")
     with pytest.raises(SweepError, match="output directory .* is not usable"):
         run_sweep(SweepGrid(("joint_space",), **GRID), blocker / "out", jobs=1)
-    assert main_sweep(["--out", str(blocker / "out"), "--laws", "joint_space"]) == 2
+    assert main_sweep(["--out", str(blocker / "out"), "--laws", "joint_space"]) == 1
     assert "coop_sweep: error: output directory" in capsys.readouterr().err
 
 

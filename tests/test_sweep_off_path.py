@@ -27,8 +27,8 @@ def _rows(out):
 
 
 def _refused(capsys, argv, out, entry=main_sweep):
-    """The command exits 2 with one error line and no traceback; returns the line."""
-    assert entry(argv) == 2
+    """The command exits 1 with one error line and no traceback; returns the line."""
+    assert entry(argv) == 1
     captured = capsys.readouterr()
     lines = captured.err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("coop_sweep: error: "), captured.err
@@ -94,7 +94,7 @@ def test_an_existing_directory_the_sweep_did_not_write_is_refused_and_left_untou
     out.mkdir()
     (out / "sweep.csv").write_text("precious\n")
     (out / "notes.txt").write_text("mine\n")
-    assert main_sweep(["--out", str(out), *QUICK]) == 2
+    assert main_sweep(["--out", str(out), *QUICK]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"output directory {out} already holds 2 entries" in err
     assert "choose a new or empty --out" in err

@@ -28,6 +28,7 @@ from coop_model.parameters import CaseStudyParameters, ParameterError, node_sect
 
 from .checks import path_argument
 from .errors import BagError
+from .metadata import ROS_DISTRO
 
 if TYPE_CHECKING:
     from .reader import BagFile
@@ -123,24 +124,29 @@ def _distribution_version(name: str) -> str:
 
 
 def _git_commit() -> str | None:
-    """HEAD of the git checkout holding this source file, if any (never fails)."""
+    """HEAD of the git checkout holding this source file, with ``-dirty`` when its
+    tracked files have changes, if any (never fails)."""
+    where = str(Path(__file__).resolve().parent)
     try:
-        result = subprocess.run(["git", "-C", str(Path(__file__).resolve().parent), "rev-parse",
-                                 "HEAD"], capture_output=True, text=True, timeout=5)
+        head = subprocess.run(["git", "-C", where, "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=5)
+        status = subprocess.run(["git", "-C", where, "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
-    commit = result.stdout.strip()
-    return commit if result.returncode == 0 and commit else None
+    commit = head.stdout.strip()
+    if head.returncode != 0 or not commit:
+        return None
+    return commit + ("-dirty" if status.returncode == 0 and status.stdout.strip() else "")
 
 
-@functools.lru_cache(maxsize=1)
 def _software() -> tuple[tuple[str, str], ...]:
     record = {"version": _distribution_version("coop_bag")}
     commit = _git_commit()
     if commit:
         record["git_commit"] = commit
     record.update(python=platform.python_version(), rclpy=_distribution_version("rclpy"),
-                  ros_distro=os.environ.get("ROS_DISTRO") or "unknown")
+                  ros_distro=os.environ.get("ROS_DISTRO") or ROS_DISTRO)
     return tuple(record.items())
 
 

@@ -57,9 +57,9 @@ class CaseStudyTask:
     a fifth-order straight motion to ``goal_pose`` over ``motion_duration`` s from
     t = 0, from the nominal initial configuration."""
 
-    goal_pose: tuple[float, float, float] = (0.3, 0.3, float(np.pi / 4))
-    motion_duration: float = 0.5
-    k_clik: float = 500.0
+    goal_pose: tuple[float, float, float]
+    motion_duration: float
+    k_clik: float
 
     @classmethod
     def from_file(cls, path=None) -> "CaseStudyTask":
@@ -160,7 +160,7 @@ def plan_case_study(params: CaseStudyParameters, duration: float,
     """The CLIK joint reference of the case study on the nominal model, from the
     nominal initial configuration and object pose, covering [0, duration] (the
     motion, then the goal held) at the control period."""
-    task = task or CaseStudyTask()
+    task = task or CaseStudyTask.from_file()
     model = CooperativeModel.from_parameters(params)
     planner = ClikPlanner(model, params.control_period, task.k_clik)
     return planner.plan(params.initial_joint_positions, task.goal_pose, task.motion_duration,
@@ -278,15 +278,15 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
         true_radius=simulator.model.radius, nominal_radius=nominal, gains=gains)
 
 
-def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: float = 0.105,
+def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: float | None = None,
                    duration: float = 2.0, gains: Gains | None = None,
                    switch: LawSwitch | tuple[float, str] | Iterable | None = None, *,
                    task: CaseStudyTask | None = None,
                    trajectory: JointTrajectory | None = None,
                    controller: Mapping[str, Any] | None = None, sim: Mapping[str, Any] | None = None,
                    emergency_stop_at: tuple[float, float] | None = None) -> ClosedLoopRun:
-    """Run the case study: the simulated system (object radius ``true_radius``)
-    starts at rest with the object at the nominal initial pose and each arm on its
+    """Run the case study: the simulated system (object radius ``true_radius``, default
+    the schema's ``coop_sim.true_radius``) starts at rest with the object at the nominal initial pose and each arm on its
     true grasp point (section 5); the controller (law ``law_name``, nominal model,
     ``gains`` or the parameter file's) tracks the CLIK reference at the control
     period for ``duration`` seconds.
@@ -330,6 +330,8 @@ def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: floa
             schedule.append((first, names.index(name)))
     if trajectory is None:
         trajectory = plan_case_study(params, n_steps * dt, task)
+    if true_radius is None:
+        true_radius = schema.lookup("coop_sim", "true_radius").default
     true_model = CooperativeModel.from_parameters(params, radius=true_radius)
     simulator = ClosedChainSimulator.assembled(true_model, params.initial_object_pose)
     return run_closed_loop(simulator, laws, schedule, trajectory, n_steps, dt, gains,

@@ -59,7 +59,7 @@ def _parser() -> argparse.ArgumentParser:
                     "--out (reruns reuse finished points).",
         epilog="Every option is checked before anything runs or is written. Exit status: "
                "0 when the sweep finished (failed points are rows: see the status and "
-               "verdict columns and the summary's failed count), 2 for a bad option or an "
+               "verdict columns and the summary's failed count), 1 for a bad option or an "
                "unusable --out (nothing written).")
     parser.add_argument("--out", default="bags/sweep",
                         help=f"output directory: new, empty, or an earlier sweep's (marked by "
@@ -118,7 +118,7 @@ def _report(result: SweepResult) -> None:
 
 def main_sweep(argv: Sequence[str] | None = None) -> int:
     """The ``coop_sweep`` command (also ``case_study sweep``); returns the exit
-    status: 0 done (whatever the points' status), 2 bad option or output directory
+    status: 0 done (whatever the points' status), 1 bad option or output directory
     (one line on stderr, nothing written)."""
     try:
         args = _parser().parse_args(argv)
@@ -126,7 +126,7 @@ def main_sweep(argv: Sequence[str] | None = None) -> int:
                            progress=args.progress, force=args.force, plots=not args.no_plots)
     except SweepError as exc:
         print(f"coop_sweep: error: {exc}", file=sys.stderr)
-        return 2
+        return 1
     _report(result)
     return 0
 

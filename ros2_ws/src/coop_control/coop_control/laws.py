@@ -10,7 +10,7 @@ model, radius 0.1: what the controller believes) and validated
     out.torque              # (6,) joint torques to hold over the next period
     out.object_space_error  # r of (14), or None for laws without one
 
-Both laws share the terms of case-study.md section 3, computed from the nominal
+Both laws share the terms of docs/theory.md §7, computed from the nominal
 model and measured joints only: gravity compensation
 ``tau_g = g(q) + J^T(q) W^+ g_o`` (each arm carries half the object weight),
 damping ``-K_D qd`` and the feedforward ``K_D qd_d``.
@@ -82,7 +82,7 @@ class Measurement:
 @dataclass(frozen=True, eq=False)
 class Reference:
     """Joint reference at one control instant: q_d, qd_d and qdd_d (6,), from the
-    inverse kinematics (case-study.md section 4)."""
+    inverse kinematics (docs/theory.md §5)."""
 
     q: np.ndarray
     qd: np.ndarray
@@ -175,7 +175,7 @@ class ControlLaw(ABC):
 
     def common_terms(self, qd: np.ndarray, qd_d: np.ndarray, jac: np.ndarray,
                      grav: np.ndarray) -> np.ndarray:
-        """-K_D qd + K_D qd_d + g(q) + J^T(q) W^+ g_o (case-study.md section 3),
+        """-K_D qd + K_D qd_d + g(q) + J^T(q) W^+ g_o (docs/theory.md §7),
         given J(q) of (8) and g(q) of (9) already evaluated."""
         return self.kd * (qd_d - qd) + grav + jac.T @ self._wpinv_go
 

@@ -1,5 +1,5 @@
 """Closed-loop inverse kinematics (CLIK) on absolute and relative variables of the
-two-arm system (the paper's first stage, its ref. [11]; case-study.md section 4).
+two-arm system (the paper's first stage, its ref. [11]; docs/theory.md §5).
 
 With x_oj the object pose seen through arm j's kinematics (nominal model):
 
@@ -146,7 +146,7 @@ class ClikPlanner:
     """CLIK of the nominal two-arm model at a fixed control period ``dt`` and gain
     ``k_clik`` (1/s).  Build once, then :meth:`plan` any number of motions."""
 
-    def __init__(self, model: CooperativeModel, dt: float = 0.001, k_clik: float = 500.0,
+    def __init__(self, model: CooperativeModel, dt: float, k_clik: float,
                  singularity_threshold: float = SINGULARITY_THRESHOLD) -> None:
         for label, value in (("dt", dt), ("k_clik", k_clik),
                              ("singularity_threshold", singularity_threshold)):

@@ -17,9 +17,9 @@ from .planar_arm import PlanarArm
 
 __all__ = ["CooperativeModel", "JOINT_NAMES", "ELBOW_SIGNS"]
 
-#: Joint names used on every topic (architecture.md).
+#: Joint names used on every topic (docs/architecture.md).
 JOINT_NAMES = tuple(f"arm{j}_joint{k}" for j in (1, 2) for k in (1, 2, 3))
-#: Elbow branch of each arm in the case study: sign of q_2 (case-study.md section 5).
+#: Elbow branch of each arm in the case study: sign of q_2 (docs/theory.md §13).
 ELBOW_SIGNS = (-1.0, 1.0)
 
 
@@ -28,7 +28,7 @@ class CooperativeModel:
     """Two planar arms, one disk of mass m_o, inertia I_o and radius r, tight grasp.
 
     Grasp points in the object frame d_1 = (-r, 0), d_2 = (r, 0); grasp angles
-    alpha = (0, pi): theta_3,j = phi_o + alpha_j (case-study.md section 1).
+    alpha = (0, pi): theta_3,j = phi_o + alpha_j (docs/theory.md §1).
     """
 
     arms: tuple[PlanarArm, PlanarArm]

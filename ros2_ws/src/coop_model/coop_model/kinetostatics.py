@@ -70,7 +70,7 @@ def twist_transfer(offset: np.ndarray) -> np.ndarray:
     """Matrix taking a planar twist at point A to the twist at point A + offset.
 
     [[1, 0, -offset_y], [0, 1, offset_x], [0, 0, 1]].  With offset = p_tip - p_o it is
-    the G_j of case-study.md section 2 (object velocity to tip velocity); its
+    the G_j of docs/theory.md §3 (object velocity to tip velocity); its
     transpose reports a tip wrench to the object centre.  With offset = p_oj - p_tip
     it is the T_j that turns a tip Jacobian into the reported Jacobian J_j^o (8).
     """
@@ -83,7 +83,7 @@ def twist_transfer(offset: np.ndarray) -> np.ndarray:
 @njit(cache=True)
 def object_pose_through_arm(tip_pose: np.ndarray, grasp_point: np.ndarray,
                             grasp_angle: float) -> np.ndarray:
-    """Object pose x_oj seen through arm j's kinematics (case-study.md section 2).
+    """Object pose x_oj seen through arm j's kinematics (docs/theory.md §3).
 
     p_oj = p_tip - R(theta_3 - alpha_j) d_j,  phi_oj = theta_3 - alpha_j, with d_j
     the grasp point in the object frame and alpha_j the grasp angle.

@@ -1,6 +1,6 @@
 """A planar n-link serial arm with revolute joints: kinematics and rigid-body dynamics.
 
-Conventions (case-study.md section 1): joint angle q_k is relative to the previous
+Conventions (docs/theory.md §1): joint angle q_k is relative to the previous
 link, the absolute angle of link k is theta_k = q_1 + ... + q_k, theta = 0 points
 along +x, gravity g0 acts along -y.  The tip "pose" is (x, y, theta_n).
 
@@ -268,7 +268,7 @@ class PlanarArm:
     def inverse_kinematics(self, tip_pose: np.ndarray, elbow_sign: float) -> np.ndarray:
         """Analytic inverse kinematics of a 3-link arm for a tip pose (x, y, theta_3).
 
-        ``elbow_sign`` selects the branch: the sign of q_2 (case-study.md section 5).
+        ``elbow_sign`` selects the branch: the sign of q_2 (docs/theory.md §13).
         Raises ValueError when the pose is out of reach.
         """
         if self.dof != 3:

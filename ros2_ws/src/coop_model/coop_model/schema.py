@@ -291,7 +291,8 @@ def unknown_keys(section: str, keys: Iterable[str]) -> list[str]:
     for key in keys:
         if key in known or key.startswith("qos_overrides."):
             continue
-        renamed = RENAMED.get((section, key))
+        renamed = RENAMED.get((section, key)) or (section == "/**" and next(
+            (new for (_, old), new in RENAMED.items() if old == key), None))
         if renamed:
             problems.append(f"parameter '{key}' in section '{section}' is now called '{renamed}'")
             continue

@@ -1,4 +1,4 @@
-"""The fifth-order timing law of the case study (paper section 4, docs/theory.md §13).
+"""The fifth-order timing law of the case study (paper section 4, docs/theory.md §6).
 
 A point-to-point motion x(t) = x_0 + s(tau) (x_1 - x_0), tau = (t - t_0) / T, with
 s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: zero velocity and acceleration at both ends.

@@ -1,5 +1,5 @@
 """The simulator and the controller must run the same ``mode`` (lock_step or
-real_time, architecture.md §4); each reads the other's from its ``diagnostics``
+real_time, docs/architecture.md §4); each reads the other's from its ``diagnostics``
 status (key ``mode``) and reports a mismatch on its own."""
 from __future__ import annotations
 

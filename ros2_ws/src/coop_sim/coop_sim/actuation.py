@@ -1,4 +1,4 @@
-"""What reaches the joints, period by period, without ROS (architecture.md §6): what
+"""What reaches the joints, period by period, without ROS (docs/architecture.md §6): what
 the simulator node (:mod:`coop_sim.sim_node`) and the ROS-free loop
 (:mod:`coop_bringup.closed_loop`) both run.
 

@@ -1,8 +1,8 @@
-"""Closed-chain rigid dynamics of two arms rigidly grasping one object (case-study.md §6).
+"""Closed-chain rigid dynamics of two arms rigidly grasping one object (docs/theory.md §4).
 
 Generalised coordinates x = (q_1, q_2, p_o, phi_o) (2n + 3 of them), velocities
 (qd_1, qd_2, v_o) with v_o = (xd_o, yd_o, omega_o).  The six grasp constraints
-(case-study.md §1)
+(docs/theory.md §1)
 
     Phi_j = [ p_tip_j(q_j) - p_o - R(phi_o) d_j ;  theta_3,j(q_j) - phi_o - alpha_j ] = 0
 

@@ -16,7 +16,7 @@ stepping (stamps t_k = k period, the end at ``duration`` or at a divergence) in
 :mod:`coop_ros.peer_mode`.  This node holds the parameters (:mod:`coop_sim.config`),
 the timers, which command the gate passes on, publishing, services and diagnostics.
 
-Modes (parameter ``mode``, architecture.md "Time and rate"):
+Modes (parameter ``mode``, docs/architecture.md §4):
 
 - ``lock_step`` (default): the simulator owns time.  It publishes state k and
   ``clock`` = t_k, waits for the command stamped t_k, holds it for one period, steps.
@@ -414,9 +414,9 @@ class SimNode(Node):
             level, message = DiagnosticStatus.WARN, "missed, rejected or saturated commands"
         elif self._rejected_parameters.count:
             level, message = DiagnosticStatus.WARN, "refused parameter changes"
-        if self.waiting_for is not None and level == DiagnosticStatus.OK:
+        if level == DiagnosticStatus.OK and self.waiting_for is not None:
             message = f"waiting for {self.waiting_for}"
-        elif not self._running:
+        elif level == DiagnosticStatus.OK and not self._running:
             message = "waiting for ~/start"
         if plant.finished:
             message = "finished" + ("" if message == "running" else "; " + message)

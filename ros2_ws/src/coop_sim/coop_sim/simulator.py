@@ -68,7 +68,7 @@ class SimulationDiverged(ValueError):
 
 
 class ClosedChainSimulator:
-    """Exact closed-chain dynamics of two arms holding a disk (case-study.md §6).
+    """Exact closed-chain dynamics of two arms holding a disk (docs/theory.md §4).
 
     The state vector is (q, p_o, phi_o, qd, v_o).  Construct it with
     :meth:`assembled` to start at rest on the true grasp points (§5).
