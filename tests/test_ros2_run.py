@@ -21,7 +21,7 @@ from rclpy.node import Node
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
-PACKAGES = ("coop_model", "coop_sim", "coop_ik", "coop_control", "coop_bag", "coop_bringup")
+PACKAGES = ("coop_model", "coop_ros", "coop_sim", "coop_ik", "coop_control", "coop_bag", "coop_bringup")
 EXECUTABLES = [("coop_sim", "sim_node"), ("coop_ik", "ik_node"), ("coop_control", "controller_node"),
                ("coop_bag", "coop_bag"), ("coop_bringup", "case_study")]
 #: Per executable: its node name, topics it publishes and topics it subscribes
@@ -30,12 +30,12 @@ NODE_TOPICS = {
     ("coop_sim", "sim_node"): ("coop_sim", {"/joint_states", "/clock", "/diagnostics", "/object/pose",
                                             "/object/twist", "/object/internal_wrench",
                                             "/arm1/tip_wrench", "/arm2/tip_wrench", "/scene/markers"},
-                               {"/effort_commands"}),
-    ("coop_ik", "ik_node"): ("coop_ik", {"/joint_reference"}, {"/object/goal"}),
+                               {"/effort_commands", "/diagnostics"}),
+    ("coop_ik", "ik_node"): ("coop_ik", {"/joint_reference", "/diagnostics"}, {"/object/goal"}),
     ("coop_control", "controller_node"): ("coop_controller",
                                           {"/effort_commands", "/controller/object_space_error",
                                            "/diagnostics"},
-                                          {"/joint_states", "/joint_reference"}),
+                                          {"/joint_states", "/joint_reference", "/diagnostics"}),
 }
 
 

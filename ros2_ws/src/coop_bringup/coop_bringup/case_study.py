@@ -12,7 +12,7 @@ runs the lock-step task and judges it (:mod:`coop_model.verdict`): it exits with
 when the run passed (complete, finite, every command answered, no saturation, the
 object settled at its reference), 2 when it ran but failed its verdict or could not
 run, 1 on bad input.  Every input is validated before anything starts or any file is
-touched; nothing that exists is replaced without ``--force`` (:mod:`.outputs`).  A
+touched; nothing that exists is replaced without ``--force`` (:mod:`coop_bag.outputs`).  A
 progress bar shows on a terminal and stays quiet otherwise.
 """
 from __future__ import annotations

@@ -59,7 +59,8 @@ class VerdictThresholds:
 
 
 #: the command-line option of each threshold (``--position-tolerance``, ...): field,
-#: metavar, meaning; the runner, ``coop_bag analyze`` and the sweep share them
+#: metavar, meaning; the runner and ``coop_bag analyze`` share them (the sweep judges with
+#: the defaults)
 THRESHOLD_OPTIONS: tuple[tuple[str, str, str], ...] = (
     ("position_tolerance", "M", "largest object position error |(e_x, e_y)| [m]"),
     ("orientation_tolerance", "RAD", "largest object yaw error |e_phi| [rad]"),

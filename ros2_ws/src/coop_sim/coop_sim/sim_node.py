@@ -350,6 +350,8 @@ class SimNode(Node):
         """Publish the current state (:class:`~coop_sim.state_topics.StateTopics`), and
         the diagnostics when due; the command's wait starts once all is out."""
         plant, config = self._plant, self._config
+        if self._published_ns < 0:        # the run's wall time starts with its first state
+            self._wall_start = time.monotonic()
         stamp_ns = self._state_stamp_ns()
         self._published_ns = stamp_ns
         if self._inbox is not None:
