@@ -17,7 +17,8 @@ import yaml
 
 from coop_bringup.processes import stop_processes
 from coop_bringup.config import parameter_file as default_parameter_file
-from coop_model.parameters import (CommandLineParameters, ParameterError, check_parameter_file, split_ros_arguments)
+from coop_model.command_line import CommandLineParameters, split_ros_arguments
+from coop_model.parameters import ParameterError, check_parameter_file
 
 VENV_BIN = Path(sys.executable).parent
 

@@ -140,6 +140,7 @@ def _git_commit() -> str | None:
     return commit + ("-dirty" if status.returncode == 0 and status.stdout.strip() else "")
 
 
+@functools.lru_cache(maxsize=1)
 def _software() -> tuple[tuple[str, str], ...]:
     record = {"version": _distribution_version("coop_bag")}
     commit = _git_commit()

@@ -4,7 +4,7 @@ changes, refusal counts.
 - :func:`declare_parameters`: every parameter of a node's section declared with its
   descriptor (description, type, range, read-only) and its schema default, then the
   command line's files in command-line order, then its ``-p`` values
-  (:class:`coop_model.parameters.CommandLineParameters`), then the
+  (:class:`coop_model.command_line.CommandLineParameters`), then the
   ``parameter_overrides`` given to the node; each value checked against its
   declaration.
 - :func:`guard_parameter_updates`: a run-time change is validated in the on-set
@@ -23,7 +23,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 
 from coop_model import schema
-from coop_model.parameters import CommandLineParameters, ParameterError
+from coop_model.command_line import CommandLineParameters
+from coop_model.parameters import ParameterError
 
 __all__ = ["descriptor", "declare_parameters", "check_values", "Rejections",
            "guard_parameter_updates", "register_command_line"]

@@ -18,7 +18,8 @@ import rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from coop_model.parameters import ParameterError, check_parameter_file, split_ros_arguments
+from coop_model.command_line import split_ros_arguments
+from coop_model.parameters import ParameterError, check_parameter_file
 
 from .parameters import register_command_line
 
