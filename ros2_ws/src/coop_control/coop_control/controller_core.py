@@ -56,7 +56,8 @@ MAX_REFERENCE_ACCELERATION = 1e4
 RECENT_COMMANDS = 20
 #: largest difference [N m] between an applied torque and one of our commands
 IN_CONTROL_TOLERANCE = 1e-9
-#: a state stamped this long [s] after the reference's end is on another clock
+#: a state stamped this long [s] before the reference's start or after its end is on
+#: another clock
 MAX_REFERENCE_LAG = 60.0
 #: what :meth:`ControllerCore.update` did (``ControllerCore.outcome``)
 ANSWERED, WAITING, REFUSED = "answered", "waiting", "refused"
@@ -123,10 +124,12 @@ class JointReference:
         return self.t0_ns + (len(self.q) - 1) * self.dt_ns
 
     def clock_mismatch(self, stamp_ns: int) -> str | None:
-        """Why a state stamped ``stamp_ns`` cannot be on this plan's clock (more than a
-        period before its start, or :data:`MAX_REFERENCE_LAG` after its end: a
-        wall-clock plan on a simulated-time graph, or the other way round), or None."""
-        if self.t0_ns - self.dt_ns <= stamp_ns <= self.end_ns + MAX_REFERENCE_LAG * 1e9:
+        """Why a state stamped ``stamp_ns`` cannot be on this plan's clock (more than
+        :data:`MAX_REFERENCE_LAG` before its start or after its end: a wall-clock plan on
+        a simulated-time graph, or the other way round), or None.  A state somewhat
+        before the start is normal: the IK's ``start_delay``."""
+        lag = MAX_REFERENCE_LAG * 1e9
+        if self.t0_ns - lag <= stamp_ns <= self.end_ns + lag:
             return None
         return (f"joint_reference covers t = {self.t0_ns * 1e-9:.3f} s to {self.end_ns * 1e-9:.3f} s "
                 f"but the joint states are stamped t = {stamp_ns * 1e-9:.3f} s: the IK and the "

@@ -3,17 +3,23 @@ real_time, docs/architecture.md §4); each reads the other's from its ``diagnost
 status (key ``mode``) and reports a mismatch on its own."""
 from __future__ import annotations
 
+import time
 from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from . import topics
 
-__all__ = ["PeerMode", "UNSEEN"]
+__all__ = ["PeerMode", "UNSEEN", "READ_PERIOD"]
 
 #: ``peer_mode`` until the peer's diagnostics are seen
 UNSEEN = "unseen"
+#: wall seconds between two reads of the peer's diagnostics once its mode is known: the
+#: messages come as raw bytes and are decoded only then (a 1 kHz node must not pay a
+#: deserialization for every diagnostics message of the graph)
+READ_PERIOD = 1.0
 
 
 class PeerMode:
@@ -25,14 +31,26 @@ class PeerMode:
     ``message`` what the owner's status says (level ERROR)."""
 
     def __init__(self, node: Node, own: str, own_mode: str, peer: str,
-                 on_change: Callable[[], None]) -> None:
+                 on_change: Callable[[], None], eager: Callable[[], bool] = lambda: False) -> None:
         self._node, self._own, self._own_mode, self._peer = node, own, own_mode, peer
-        self._on_change = on_change
+        self._on_change, self._eager = on_change, eager
+        self._peer_bytes = peer.encode()
+        self._next_read = 0.0
         self.peer_mode = UNSEEN
-        #: the peer's newest diagnostics values (key -> value)
+        #: the peer's newest diagnostics values (key -> value), read as READ_PERIOD says
+        #: (at every message while ``eager()``)
         self.values: dict[str, str] = {}
-        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
-                                 topics.STREAM_QOS)
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_bytes,
+                                 topics.STREAM_QOS, raw=True)
+
+    def _on_bytes(self, data: bytes) -> None:
+        if self._peer_bytes not in data:
+            return
+        now = time.monotonic()
+        if self.peer_mode != UNSEEN and now < self._next_read and not self._eager():
+            return
+        self._next_read = now + READ_PERIOD
+        self._on_diagnostics(deserialize_message(data, DiagnosticArray))
 
     @property
     def mismatch(self) -> bool:

@@ -123,7 +123,8 @@ class SimNode(Node):
             self._inbox = PolledSubscription(self, JointState, topics.EFFORT_COMMANDS,
                                              topics.command_qos(), "command_reader")
         self._peer = PeerMode(self, "coop_sim", config.mode, "coop_controller",
-                              lambda: self._publish_diagnostics(self._stamp()))
+                              lambda: self._publish_diagnostics(self._stamp()),
+                              eager=lambda: self.waiting_for is not None)
         self._heartbeat = heartbeat(self, self._publish_idle_diagnostics)
         for name, action in (("emergency_stop", self.emergency_stop), ("release", self.release),
                              ("start", self.start)):
