@@ -148,13 +148,27 @@ def _install_stop_handlers() -> threading.Event:
     return stop
 
 
-def _spin_until(node: object, done: Callable[[], bool], stop: threading.Event) -> None:
+#: after Ctrl-C, the recorder keeps taking what DDS already holds until nothing has come
+#: for this long [s] (at most DRAIN_LIMIT s): the last states a finished simulator sent
+DRAIN_QUIET, DRAIN_LIMIT = 0.3, 5.0
+
+
+def _spin_until(node: object, done: Callable[[], bool], stop: threading.Event,
+                received: Callable[[], int] | None = None) -> None:
+    """Spin ``node`` until ``done()`` or ``stop``; then, with ``received`` (a count of
+    messages taken), drain what already arrived before returning."""
     from coop_ros.runtime import make_executor, spin_until
 
     executor = make_executor()
     executor.add_node(node)
     try:
         spin_until(executor, lambda: stop.is_set() or done())
+        if received is not None:
+            last, quiet_since, limit = received(), time.monotonic(), time.monotonic() + DRAIN_LIMIT
+            while time.monotonic() - quiet_since < DRAIN_QUIET and time.monotonic() < limit:
+                executor.spin_once(timeout_sec=0.02)
+                if received() != last:
+                    last, quiet_since = received(), time.monotonic()
     finally:
         executor.remove_node(node)
         executor.shutdown()
@@ -201,7 +215,8 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
         deadline = None if args.stop_after is None else time.monotonic() + args.stop_after
         try:
             _spin_until(recorder, lambda: recorder.error is not None or
-                        (deadline is not None and time.monotonic() >= deadline), stop)
+                        (deadline is not None and time.monotonic() >= deadline), stop,
+                        received=lambda: recorder.pending + sum(recorder.message_counts().values()))
         finally:
             recorder.close()
             error = recorder.error

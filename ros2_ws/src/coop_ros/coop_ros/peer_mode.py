@@ -33,6 +33,8 @@ class PeerMode:
     def __init__(self, node: Node, own: str, own_mode: str, peer: str,
                  on_change: Callable[[], None], eager: Callable[[], bool] = lambda: False) -> None:
         self._node, self._own, self._own_mode, self._peer = node, own, own_mode, peer
+        #: the peer's node name (its status name on diagnostics)
+        self.peer_node = peer
         self._on_change, self._eager = on_change, eager
         self._peer_bytes = peer.encode()
         self._next_read = 0.0

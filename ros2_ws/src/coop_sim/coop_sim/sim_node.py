@@ -109,6 +109,7 @@ class SimNode(Node):
         #: lock-step, before the first command: what the simulator waits for (None: nothing)
         self.waiting_for: str | None = None
         self._waiting_log = Throttle(WAITING_LOG_PERIOD)
+        self._waiting_log.ready()         # the first line comes when the waiting starts
 
         self._topics = StateTopics(self)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.STREAM_QOS)
@@ -207,8 +208,10 @@ class SimNode(Node):
                 or self._plant.fresh_steps or self._last_applied_ns >= 0):
             self.waiting_for = None
             return None
-        if not self._topics.joints.get_subscription_count() or \
-                not self.count_publishers(topics.EFFORT_COMMANDS):
+        controller = self._peer.peer_node
+        if not any(e.node_name == controller for e in self.get_subscriptions_info_by_topic(
+                topics.JOINT_STATES)) or not any(e.node_name == controller for e in
+                                                 self.get_publishers_info_by_topic(topics.EFFORT_COMMANDS)):
             why = "a controller on effort_commands"
         elif self._peer.values.get("reference") != "received":
             why = "joint_reference (the controller holds none: is the IK running?)"
@@ -297,6 +300,13 @@ class SimNode(Node):
                 self._publish_state()
             return
         if time.monotonic() - self._waiting_since > self._config.command_timeout:
+            if self._controller_missing() is None and self._last_applied_ns < 0 \
+                    and self._config.wait_for_controller:
+                # the first state went out before the controller's subscription matched:
+                # send it again rather than step on the fallback
+                self.get_logger().info("no answer to the first state yet: sending it again")
+                self._publish_state()
+                return
             self._advance(None)
 
     def _real_time_tick(self) -> None:
