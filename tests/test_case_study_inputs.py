@@ -191,3 +191,10 @@ def test_a_run_with_other_link_lengths_is_analysed_from_its_bag_with_its_own_mod
     assert entry["model"] == "recorded" and entry["verdict"]["passed"]
     ex, ey, _ = entry["steady_state"]["object_error"]
     assert abs(ex) < 1e-3 and abs(ey) < 1e-3    # with the shipped arms e_y would be ~5 cm
+
+
+@pytest.mark.parametrize("argv", [["all", "--bags", ""], ["run", "--record", ""]], ids=["bags", "record"])
+def test_an_empty_output_path_is_refused_not_taken_for_the_current_directory(tmp_path, argv, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    assert list(tmp_path.iterdir()) == []

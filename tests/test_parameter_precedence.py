@@ -175,3 +175,14 @@ def test_bad_ros_arguments_are_one_line_and_exit_1(args):
     assert result.returncode == 1
     assert result.stderr.startswith("error: ") and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("text", ["coop_sim:\n  ros__parameters:\n    true_radius: 0.11\n    true_radius: 0.2\n",
+                                  "coop_sim:\n  ros__parameters:\n    true_radius: 0.11\n"
+                                  "coop_sim:\n  ros__parameters:\n    true_radius: 0.2\n"],
+                         ids=["key_twice", "section_twice"])
+def test_a_key_given_twice_is_refused_not_silently_the_last(tmp_path, text):
+    path = tmp_path / "dup.yaml"
+    path.write_text(text)
+    with pytest.raises(ParameterError, match="is given twice"):
+        check_parameter_file(path)

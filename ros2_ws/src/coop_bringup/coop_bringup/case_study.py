@@ -41,6 +41,13 @@ class _Parser(argparse.ArgumentParser):
         raise ParameterError(f"{message} (see {self.prog} --help)")
 
 
+def _directory(text: str) -> Path:
+    """An output directory option: a path, never empty (``''`` would mean ``.``)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path (give a directory)")
+    return Path(text)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="case_study", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -48,10 +55,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--law", default="object_space", help=LAWS_HELP)
     run.add_argument("--switch-at", type=float, help="simulated time of a law switch [s]")
     run.add_argument("--switch-to", help="law to switch to at --switch-at")
-    run.add_argument("--record", type=Path, help="record every topic into this new bag directory")
+    run.add_argument("--record", type=_directory, help="record every topic into this new bag directory")
     _common(run)
     every = sub.add_parser("all", help="the main job: both laws, recorded and analysed")
-    every.add_argument("--bags", type=Path, default=Path("bags"), help="output directory")
+    every.add_argument("--bags", type=_directory, default=Path("bags"), help="output directory")
     every.add_argument("--laws", nargs="+", default=["joint_space", "object_space"], help=LAWS_HELP)
     every.add_argument("--force", action="store_true",
                        help="replace the bags and results of an earlier run in --bags (only "

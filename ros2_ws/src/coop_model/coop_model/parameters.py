@@ -43,7 +43,19 @@ class ParameterError(ValueError):
 
 class _Loader(yaml.SafeLoader):
     """YAML as ROS 2 reads parameter files: ``1e-3`` and ``1.0e+3`` are floats (PyYAML's
-    YAML 1.1 rules would read the first as a string)."""
+    YAML 1.1 rules would read the first as a string); a key given twice in one mapping
+    is an error (PyYAML would keep the last one silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"the key {key!r} is given twice (line {key_node.start_mark.line + 1})",
+                    key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
