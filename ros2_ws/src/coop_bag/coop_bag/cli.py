@@ -1,4 +1,5 @@
-"""``coop_bag``: record, play, analyze, recover and inspect rosbag2-compatible MCAP bags.
+"""``coop_bag``: record, play, analyze, animate, recover and inspect rosbag2-compatible MCAP
+bags.
 
     coop_bag record -o DIR [--topics T ...] [--law LAW] [--duration S]
                     [--switch-at T --switch-to LAW] [--params-file FILE] [--use-sim-time]
@@ -6,6 +7,8 @@
     coop_bag play BAG [--rate R] [--start-offset S] [--topics T ...] [--remap OLD:=NEW ...]
                   [--ros-args ROS_ARG ... [--]]
     coop_bag analyze BAG [BAG ...] --out DIR [--force] [--position-tolerance M ...]
+    coop_bag animate BAG [BAG] [--out FILE.gif|FILE.mp4] [--fps F] [--speed S]
+                     [--width PX] [--height PX] [--force]
     coop_bag recover BAG
     coop_bag info BAG
 
@@ -31,6 +34,7 @@ from typing import Callable, NoReturn, Sequence
 
 from coop_model.verdict import add_threshold_arguments, thresholds_from_arguments
 
+from .animate import DEFAULT_FPS, DEFAULT_HEIGHT, DEFAULT_SPEED, FPS, PIXELS, SPEED
 from .checks import (CHUNK_INTERVAL, CHUNK_SIZE, QUEUE_DEPTH, RATE, SECONDS, START_DELAY,
                      START_OFFSET, SWITCH_TIME, Range)
 from .errors import BagError
@@ -126,6 +130,26 @@ def build_parser() -> argparse.ArgumentParser:
                           "analysis in --out (never other files)")
     ana.add_argument("--no-figures", action="store_true")
     add_threshold_arguments(ana)
+
+    anim = sub.add_parser("animate", help="the arms, the disk and the tip forces over time, "
+                                          "into a GIF (or an MP4 with ffmpeg); two bags side "
+                                          "by side")
+    anim.add_argument("bags", nargs="+", metavar="BAG", help="a bag, or two to compare")
+    anim.add_argument("-o", "--out", default="motion.gif", metavar="FILE",
+                      help="the animation: .gif, or .mp4 where ffmpeg is installed "
+                           "(default %(default)s)")
+    anim.add_argument("--fps", type=_number(FPS), default=DEFAULT_FPS,
+                      help=f"frames per second; {FPS.describe()} (default %(default)g)")
+    anim.add_argument("--speed", type=_number(SPEED), default=DEFAULT_SPEED,
+                      help="simulated seconds per second of playing time (1: real time); "
+                           f"{SPEED.describe()} (default %(default)g)")
+    anim.add_argument("--width", type=_number(PIXELS), metavar="PX",
+                      help=f"image width [px]; {PIXELS.describe()} (default 450 for one bag, "
+                           "800 for two)")
+    anim.add_argument("--height", type=_number(PIXELS), default=DEFAULT_HEIGHT, metavar="PX",
+                      help=f"image height [px]; {PIXELS.describe()} (default %(default)s)")
+    anim.add_argument("--force", action="store_true",
+                      help="replace an earlier animation at --out (only a GIF or MP4 file)")
 
     recover = sub.add_parser("recover", help="rewrite an unfinished bag into a complete one "
                                              "(marked coop.recovered); a complete bag is left "
@@ -285,6 +309,17 @@ def _analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _animate(args: argparse.Namespace) -> int:
+    from .animate import animate
+
+    result = animate(args.bags, args.out, fps=args.fps, speed=args.speed, width=args.width,
+                     height=args.height, force=args.force,
+                     warn=lambda line: print(f"coop_bag animate: warning: {line}",
+                                             file=sys.stderr))
+    print(result.summary())
+    return 0
+
+
 def _recover(args: argparse.Namespace) -> int:
     from .recover import recover_bag
 
@@ -334,6 +369,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _play(args, ros_args)
         if args.command == "analyze":
             return _analyze(args)
+        if args.command == "animate":
+            return _animate(args)
         if args.command == "recover":
             return _recover(args)
         return _info(args)

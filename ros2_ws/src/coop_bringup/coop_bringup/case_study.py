@@ -3,7 +3,7 @@
     case_study run --law object_space [--switch-at 1.0 --switch-to joint_space]
                    [--duration 2.0] [--true-radius 0.105] [--params FILE ...]
                    [--processes] [--record DIR]
-    case_study all --bags bags [--force]   # the main job: both laws, recorded and analysed
+    case_study all --bags bags [--force]   # the main job: both laws, recorded, analysed, animated
     case_study sweep --out bags/sweep      # radius errors x gain scales x laws (coop_sweep)
 
 ``run`` starts the simulator, IK and controller (by default all in this process on
@@ -11,9 +11,12 @@ an events executor; ``--processes``: one OS process per node, as ``ros2 run`` wo
 runs the lock-step task and judges it (:mod:`coop_model.verdict`): it exits with 0
 when the run passed (complete, finite, every command answered, no saturation, the
 object settled at its reference), 2 when it ran but failed its verdict or could not
-run, 1 on bad input.  Every input is validated before anything starts or any file is
-touched; nothing that exists is replaced without ``--force`` (:mod:`coop_bag.outputs`).  A
-progress bar shows on a terminal and stays quiet otherwise.
+run, 1 on bad input.  ``all`` records each law's bag into ``--bags``, analyses them
+(metrics.json, report.md, figures) and draws ``motion.gif``: the motion of the first
+two laws' runs side by side (:mod:`coop_bag.animate`; the one run with one law).
+Every input is validated before anything starts or any file is touched; nothing that
+exists is replaced without ``--force`` (:mod:`coop_bag.outputs`).  A progress bar shows
+on a terminal and stays quiet otherwise.
 """
 from __future__ import annotations
 
@@ -32,6 +35,9 @@ from .runs import run_in_process, run_in_processes, stop_on_signals
 __all__ = ["main", "RunOptions", "run_in_process", "run_in_processes"]
 
 LAWS_HELP = "joint_space, object_space, or any installed plug-in law"
+#: the animation ``all`` writes into --bags, of the first ANIMATED_LAWS laws' runs
+MOTION_FILE = "motion.gif"
+ANIMATED_LAWS = 2
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,12 +63,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--switch-to", help="law to switch to at --switch-at")
     run.add_argument("--record", type=_directory, help="record every topic into this new bag directory")
     _common(run)
-    every = sub.add_parser("all", help="the main job: both laws, recorded and analysed")
+    every = sub.add_parser("all", help="the main job: both laws, recorded, analysed and "
+                                        "animated")
     every.add_argument("--bags", type=_directory, default=Path("bags"), help="output directory")
     every.add_argument("--laws", nargs="+", default=["joint_space", "object_space"], help=LAWS_HELP)
     every.add_argument("--force", action="store_true",
                        help="replace the bags and results of an earlier run in --bags (only "
-                            "bag directories and metrics.json, report.md, *.png are replaced)")
+                            "bag directories and metrics.json, report.md, *.png and a GIF "
+                            f"{MOTION_FILE} are replaced)")
     _common(every)
     sub.add_parser("sweep", help="sweep radius errors and gain scales for every law "
                    "(see case_study sweep --help)", add_help=False)
@@ -97,6 +105,12 @@ def _plan_all(args: argparse.Namespace) -> list[tuple[RunOptions, Path]]:
         outputs.check_replaceable(final, args.force)
         plans.append((options, final))
     outputs.check_results_directory(out, args.force)
+    from coop_bag.animate import check_output
+    from coop_bag.errors import BagError
+    try:
+        check_output(out / MOTION_FILE, args.force)
+    except BagError as exc:
+        raise ParameterError(str(exc)) from None
     return plans
 
 
@@ -122,9 +136,11 @@ def _run_all(args: argparse.Namespace) -> int:
               f"{summary['wall_s']:.1f} s wall: {verdict.summary()}")
         bags.append(final)
     document = analyze(bags, out, thresholds=plans[0][0].thresholds)
+    from coop_bag.animate import animate
+    animate(bags[:ANIMATED_LAWS], out / MOTION_FILE, force=True)   # checked in _plan_all
     report = (out / "report.md").read_text()
     print(report.split("\n## Runs")[0].strip())
-    print(f"\nbags, metrics.json, report.md and figures in {out}/")
+    print(f"\nbags, metrics.json, report.md, figures and {MOTION_FILE} in {out}/")
     for name, entry in document["laws"].items():
         if not entry.get("verdict", {}).get("passed", False):
             failed.append(f"{name}: {entry.get('verdict', {}).get('status', 'no verdict')}")
