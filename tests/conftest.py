@@ -6,6 +6,10 @@ import random
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 200)))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
+from coop_ros.dds import use_project_profile  # noqa: E402
+
+use_project_profile()        # what every node process of the graph uses
+
 
 import pytest  # noqa: E402  (after the environment is set)
 

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import pytest
 
@@ -32,10 +33,16 @@ COMMANDS = {
 }
 
 
-def start(name: str, argv: list[str], logs: Path) -> subprocess.Popen:
+def venv_executable(name: str) -> Path:
+    """Where the venv's install puts an executable (README: "Running the nodes")."""
+    return VENV_BIN / name
+
+
+def start(name: str, argv: list[str], logs: Path, where: Callable[[str], Path] = venv_executable,
+          env: dict[str, str] | None = None) -> subprocess.Popen:
     log = (logs / f"{name}.log").open("w")
-    return subprocess.Popen([str(VENV_BIN / argv[0]), *argv[1:]], stdin=subprocess.DEVNULL,
-                            stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ))
+    return subprocess.Popen([str(where(argv[0])), *argv[1:]], stdin=subprocess.DEVNULL,
+                            stdout=log, stderr=subprocess.STDOUT, env=env or dict(os.environ))
 
 
 def last_pose_and_state_count(bag: Path) -> tuple[tuple[float, float], int]:
@@ -50,17 +57,20 @@ def last_pose_and_state_count(bag: Path) -> tuple[tuple[float, float], int]:
     return (last.x, last.y), states
 
 
-def run_by_hand(order: list[str], tmp_path: Path, pause: float = 2.0) -> dict:
-    """Start the nodes in ``order`` (with the recorder first), ``pause`` s apart; wait for
-    the simulator to end by itself; stop the rest."""
+def run_by_hand(order: list[str], tmp_path: Path, pause: float = 2.0,
+                where: Callable[[str], Path] = venv_executable,
+                env: dict[str, str] | None = None) -> dict:
+    """Start the nodes in ``order`` (with the recorder first), ``pause`` s apart, from
+    ``where`` (the venv, or an install tree with its ``env``); wait for the simulator
+    to end by itself; stop the rest."""
     bag = tmp_path / "bag"
     processes = {"recorder": start("recorder", ["coop_bag", "record", "--output", str(bag),
                                                 "--law", "object_space", "--duration", "2.0",
-                                                "--use-sim-time"], tmp_path)}
+                                                "--use-sim-time"], tmp_path, where, env)}
     try:
         for name in order:
             time.sleep(pause)
-            processes[name] = start(name, COMMANDS[name], tmp_path)
+            processes[name] = start(name, COMMANDS[name], tmp_path, where, env)
         sim = processes["sim"]
         sim.wait(timeout=180)
         time.sleep(0.5)
@@ -77,7 +87,12 @@ def run_by_hand(order: list[str], tmp_path: Path, pause: float = 2.0) -> dict:
                                    ["ik", "sim", "controller"]],
                          ids=["readme_order", "simulator_first", "controller_last"])
 def test_any_start_order_reaches_the_goal_and_the_simulator_ends_by_itself(tmp_path, order):
-    result = run_by_hand(order, tmp_path)
+    check_run(run_by_hand(order, tmp_path), order)
+
+
+def check_run(result: dict, order: list[str]) -> None:
+    """What a user looks at: the simulator's exit and summary line, the object at the
+    goal, and every state in the bag."""
     sim_log = result["logs"]["sim"]
     assert result["sim_code"] == 0, sim_log[-2000:]
     (summary,) = [line for line in sim_log.splitlines() if "finished:" in line]
@@ -85,10 +100,7 @@ def test_any_start_order_reaches_the_goal_and_the_simulator_ends_by_itself(tmp_p
     assert math.dist(result["pose"], GOAL) < 1e-3, result["pose"]
     if order[0] == "sim":
         assert "waiting for" in sim_log
-    if result["states"] != 2001:
-        # known defect (issue 13/14): under load the recorder started by hand can miss the
-        # first states of the run (seen: states 0-42 of 2001 missing, once in three suites)
-        pytest.xfail(f"the recorder missed {2001 - result['states']} of the 2001 states")
+    assert result["states"] == 2001, result["logs"]["recorder"][-2000:]
 
 
 def test_a_reference_on_the_wall_clock_is_reported_loudly(tmp_path):

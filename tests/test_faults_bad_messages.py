@@ -45,10 +45,10 @@ def _refused_once(controller, reason_start: str) -> None:
     assert controller.last_rejection.startswith(f"state: {reason_start}"), controller.last_rejection
 
 
-def test_joint_state_with_the_names_in_another_order_is_refused(controller):
-    names = JOINT_NAMES[3:] + JOINT_NAMES[:3]          # arm 2 first: the same six names
+def test_joint_state_naming_other_joints_is_refused(controller):
+    names = JOINT_NAMES[:5] + ("arm3_joint1",)
     controller._on_state(state(Q0, names=names))
-    _refused_once(controller, f"joint_states names are not {', '.join(JOINT_NAMES)} in this order")
+    _refused_once(controller, f"joint_states must name each of {', '.join(JOINT_NAMES)} once")
 
 
 def test_joint_state_whose_torque_overflows_is_refused(context):

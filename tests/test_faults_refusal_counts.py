@@ -137,13 +137,13 @@ def test_controller_counts_the_refusals_rclpy_makes_from_the_descriptor(rig, nam
 
 def test_controller_counts_refused_states_and_reports_the_first_at_once(rig):
     controller = rig.add(ControllerNode)
-    codec = cdr.JointStateCodec(tuple(reversed(JOINT_NAMES)))
+    codec = cdr.JointStateCodec(tuple(f"joint{i}" for i in range(6)))
     for k in range(3):
         controller._on_state(codec.encode(k * 1_000_000, np.zeros(6), np.zeros(6), np.zeros(6)))
     level, _, values = rig.next_status("coop_controller", 0)
     assert level == WARN and values["rejected_states"] == "1"     # the first, at once
     assert controller.rejected_states == 3 and controller.commands == 0
-    assert values["last_rejection"].startswith("state: joint_states names are not arm1_joint1, ")
+    assert values["last_rejection"].startswith("state: joint_states must name each of arm1_joint1, ")
 
 
 def test_controller_last_rejection_is_the_newest_of_any_kind(rig):

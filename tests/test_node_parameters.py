@@ -63,8 +63,13 @@ def bad_values(spec, default) -> dict[str, object]:
         if spec.name not in SIGNED:
             values["non_positive"] = [0.0] + list(default[1:])
         return values
+    if spec.kind == "string" and spec.name == "group_command_topic":     # any topic name
+        return {"wrong_type": 1.0, "not_a_topic_name": "effort controller/commands"}
     if spec.kind == "string":
         return {"wrong_type": 1.0, "unknown_choice": "no_such_choice"}
+    if spec.kind == "string_array":
+        return {"wrong_type": "text", "unknown_joint": list(default[:-1]) + ["arm3_joint1"],
+                "repeated_joint": list(default[:-1]) + [default[0]], "too_few": list(default[:-1])}
     if spec.kind == "bool":
         return {"wrong_type": "yes"}
     raise AssertionError(f"no bad values for kind {spec.kind} of {spec.name}")
@@ -97,6 +102,8 @@ def plausible_change(value):
         return value * 1.5 + 0.01
     if isinstance(value, str):
         return "real_time" if value != "real_time" else "lock_step"
+    if all(isinstance(v, str) for v in value):
+        return list(reversed(value))
     return [float(v) * 1.01 + 0.001 for v in value]
 
 

@@ -113,6 +113,8 @@ def test_install_tree_indexes_every_package_and_ships_the_parameter_file(workspa
                 / package).is_file(), package
         assert (install / package / "share" / package / "package.xml").is_file(), package
     assert (install / "coop_bringup" / "share" / "coop_bringup" / "config" / "case_study.yaml").is_file()
+    # the middleware profile every node applies (coop_ros.dds), next to its module
+    assert list((install / "coop_ros").glob("lib/python*/site-packages/coop_ros/fastdds_profile.xml"))
 
 
 def test_installed_environment_imports_the_install_tree_and_its_parameter_file(workspace):
@@ -195,3 +197,17 @@ def test_installed_node_comes_up_and_exits_cleanly_on_sigint(launched, observer,
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 0, stderr[-3000:]
     assert "Traceback" not in stderr
+
+
+def test_installed_nodes_started_by_hand_in_any_order_reach_the_goal(workspace, tmp_path):
+    """tests/test_by_hand.py's run (recorder, IK, simulator, then the controller last) with
+    the executables of the install tree and the environment of its local_setup."""
+    from test_by_hand import check_run, run_by_hand
+    assert workspace["result"].returncode == 0, "colcon build failed"
+    packages = {"ik_node": "coop_ik", "controller_node": "coop_control", "sim_node": "coop_sim",
+                "coop_bag": "coop_bag"}
+    install = workspace["install"]
+    order = ["ik", "sim", "controller"]
+    check_run(run_by_hand(order, tmp_path, env=_local_setup_env(install),
+                          where=lambda name: install / packages[name] / "lib" / packages[name] / name),
+              order)

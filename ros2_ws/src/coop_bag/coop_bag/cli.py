@@ -202,7 +202,10 @@ def _ros_init(ros_args: list[str]) -> None:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from coop_ros.dds import use_project_profile
+
     check_ros_args(ros_args)
+    use_project_profile()
     rclpy.init(args=["coop_bag", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
 
 

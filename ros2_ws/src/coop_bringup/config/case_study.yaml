@@ -48,6 +48,10 @@
       force_integral_limit: [50.0, 50.0, 5.0]
       # object_space_force law: desired normal force along the grasp axis (> 0 compresses) [N]
       squeeze: 0.0
+    # ros2_control's group interface: the controller also publishes each command as std_msgs/Float64MultiArray here (a JointGroupEffortController's /<controller_name>/commands), the simulator with command_interface group takes it (empty: off)
+    group_command_topic: ''
+    # joint order of the group commands (the JointGroupEffortController's joints)
+    joints: [arm1_joint1, arm1_joint2, arm1_joint3, arm2_joint1, arm2_joint2, arm2_joint3]
 
 coop_sim:
   ros__parameters:
@@ -61,6 +65,8 @@ coop_sim:
     autostart: true
     # lock-step: before its first command, wait for a controller (on effort_commands, holding a joint_reference) instead of stepping on the fallback
     wait_for_controller: true
+    # joint_state: stamped sensor_msgs/JointState on effort_commands; group: ros2_control's Float64MultiArray on group_command_topic (real_time only: it carries no stamp)
+    command_interface: joint_state
     # at the end of a run with a duration, print a summary line and end the process with status 0 (false: stay up)
     exit_on_finish: true
     # lock-step: wall seconds to wait for a command before the fallback [s]
@@ -99,3 +105,18 @@ coop_controller:
     soft_start_threshold: 0.02
     # time over which a soft start's reference shift dies out [s]
     soft_start_time: 0.5
+
+coop_foxglove:
+  ros__parameters:
+    # address the Foxglove WebSocket server binds to; anything but a loopback address (127.x.x.x, ::1, localhost) needs allow_remote
+    host: 127.0.0.1
+    # TCP port of the WebSocket server (0: any free port)
+    port: 8765
+    # allow a host that is not a loopback address: the graph's topics, parameters and services are then open to the network
+    allow_remote: false
+    # log times and the server time from /clock (simulated time, as in the recorded bags); false: the wall-clock receive time
+    sim_time: true
+    # comma-separated nodes whose parameters the parameter panel shows and sets, through each node's own validation
+    parameter_nodes: coop_controller
+    # wall seconds between two relays of the subscribed topics (read in batches, off the executor) [s]
+    relay_period: 0.02

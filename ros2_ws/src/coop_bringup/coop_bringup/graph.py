@@ -27,6 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from coop_control.controller_node import ControllerNode
 from coop_ik.ik_node import IkNode
+from coop_ros.dds import use_project_profile
 from coop_ros.runtime import make_executor
 from coop_sim.sim_node import SimNode
 
@@ -61,6 +62,7 @@ class InProcessGraph:
     domain_id: int | None = None
 
     def __post_init__(self) -> None:
+        use_project_profile()   # before the process's first participant
         self.context = Context()
         # no rclpy signal handlers: a runner's Ctrl-C must not raise inside a callback
         rclpy.init(context=self.context, domain_id=self.domain_id,

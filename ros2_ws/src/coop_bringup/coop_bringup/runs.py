@@ -158,6 +158,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
 
+    from coop_ros.dds import use_project_profile
     from coop_ros.runtime import make_executor
     from coop_ros.topics import JOINT_REFERENCE, REFERENCE_QOS
 
@@ -173,6 +174,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
         commands["coop_recorder"] = ["coop_bag", {}]
     processes: dict[str, subprocess.Popen] = {}
     scratch = tempfile.TemporaryDirectory(prefix="case_study-")   # the recorder's parameter file
+    use_project_profile()   # before this process's first participant; the nodes inherit it
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = Node("case_study_runner", context=context)

@@ -46,10 +46,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
 from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES, CooperativeModel
+from coop_model.group_interface import GroupOrder
 from coop_model import schema
 from coop_model.rolling import RollingSamples
 from coop_ros import topics
@@ -78,7 +80,7 @@ def _time(stamp_ns: int) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
-_NAMES_REASON = f"joint_states names are not {', '.join(JOINT_NAMES)} in this order"
+_NAMES_REASON = f"joint_states must name each of {', '.join(JOINT_NAMES)} once (in any order)"
 
 
 class _State(NamedTuple):
@@ -136,6 +138,7 @@ class ControllerNode(Node):
         reliable = topics.STREAM_QOS
         self._pub_effort = self.create_publisher(JointState, topics.EFFORT_COMMANDS, reliable)
         self._pub_error = self.create_publisher(Vector3Stamped, topics.OBJECT_SPACE_ERROR, reliable)
+        self._group = self._group_publisher(self._values["group_command_topic"], self._values["joints"])
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, reliable)
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, reliable, raw=True)
         self.create_subscription(JointTrajectoryMsg, topics.JOINT_REFERENCE, self._on_reference,
@@ -150,6 +153,15 @@ class ControllerNode(Node):
         self._clock_reported = False      # the reference's clock mismatch was reported
         self._heartbeat = heartbeat(self, lambda: self._publish_diagnostics(self._stamp()))
         self.get_logger().info(f"{self._mode} controller, law {self.core.law.name}")
+
+    def _group_publisher(self, topic: str, joints: list[str]) -> tuple[Any, GroupOrder, Float64MultiArray] | None:
+        """ros2_control's group interface (:mod:`coop_model.group_interface`): a
+        Float64MultiArray publisher on ``topic`` in ``joints`` order, or None (no topic)."""
+        if not topic.strip():
+            return None
+        publisher = self.create_publisher(Float64MultiArray, topic, topics.STREAM_QOS)
+        self.get_logger().info(f"group commands on {publisher.topic_name}, joints {', '.join(joints)}")
+        return publisher, GroupOrder(joints), Float64MultiArray()
 
     # ----------------------------------------------------------------- parameters
     def _build_law(self, values: Mapping[str, Any]) -> ControlLaw:
@@ -251,12 +263,16 @@ class ControllerNode(Node):
         except (ValueError, IndexError, UnicodeDecodeError, struct.error):
             self._refuse_state("joint_states is not a decodable sensor_msgs/JointState")
             return
-        if tuple(names) != JOINT_NAMES:
-            self._refuse_state(_NAMES_REASON)
-            return
-        if len(q) != n or len(qd) != n:
+        if len(q) != len(names) or len(qd) != len(names):
             self._refuse_state(f"joint_states must carry {n} positions and {n} velocities")
             return
+        if tuple(names) != JOINT_NAMES:    # another order (e.g. ros2_control's joint_state_broadcaster)
+            if sorted(names) != sorted(JOINT_NAMES):
+                self._refuse_state(_NAMES_REASON)
+                return
+            index = [list(names).index(name) for name in JOINT_NAMES]
+            q, qd = np.asarray(q)[index], np.asarray(qd)[index]
+            effort = np.asarray(effort)[index] if len(effort) == n else effort
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self._refuse_state("joint_states holds non-finite positions or velocities")
             return
@@ -305,6 +321,10 @@ class ControllerNode(Node):
                 self._report_state_refusal(core.reason)
             return
         self._pub_effort.publish(self._codec.encode(stamp_ns, effort=output.torque))
+        if self._group is not None:
+            publisher, order, message = self._group
+            message.data = order.to_group(output.torque)
+            publisher.publish(message)
         if output.object_space_error is not None and self._pub_error.get_subscription_count():
             error = self._error
             error.header.stamp = _time(stamp_ns)

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["align", "stamp_ns", "pose_stamped", "wrench_stamped", "joint_state",
-           "joint_trajectory", "JointStateCodec"]
+           "joint_trajectory", "float64_multi_array", "JointStateCodec"]
 
 _ORDER = {0: ">", 1: "<", 2: ">", 3: "<"}
 _LE = {"I": struct.Struct("<I"), "iI": struct.Struct("<iI"), "7d": struct.Struct("<7d"),
@@ -125,6 +125,18 @@ def joint_state(data: bytes) -> tuple[int, list[str], np.ndarray, np.ndarray, np
     cur = _Cursor(data, pos)
     names = cur.strings()
     return stamp, names, cur.doubles(), cur.doubles(), cur.doubles()
+
+
+def float64_multi_array(data: bytes) -> np.ndarray:
+    """``data`` of std_msgs/Float64MultiArray (the layout is read past: ros2_control's
+    group controllers ignore it too)."""
+    cur = _Cursor(data, 4)
+    for _ in range(cur.uint32()):            # layout.dim: label, size, stride
+        cur.string()
+        cur.uint32()
+        cur.uint32()
+    cur.uint32()                             # layout.data_offset
+    return cur.doubles()
 
 
 def joint_trajectory(data: bytes) -> tuple[int, list[str], np.ndarray, np.ndarray, np.ndarray,

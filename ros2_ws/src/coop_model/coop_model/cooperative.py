@@ -14,11 +14,11 @@ from .kernels import KernelArrays
 from .kinetostatics import absolute_relative, grasp_matrix_pinv, rotate
 from .parameters import CaseStudyParameters
 from .planar_arm import PlanarArm
+from .joints import JOINT_NAMES
 
 __all__ = ["CooperativeModel", "JOINT_NAMES", "ELBOW_SIGNS"]
 
 #: Joint names used on every topic (docs/architecture.md).
-JOINT_NAMES = tuple(f"arm{j}_joint{k}" for j in (1, 2) for k in (1, 2, 3))
 #: Elbow branch of each arm in the case study: sign of q_2 (docs/theory.md §13).
 ELBOW_SIGNS = (-1.0, 1.0)
 

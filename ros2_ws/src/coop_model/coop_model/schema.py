@@ -16,14 +16,21 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
+
+from .joints import JOINT_NAMES
 
 __all__ = ["Parameter", "SHARED", "NODES", "SECTIONS", "RENAMED", "parameters_of", "lookup",
            "defaults", "validate", "unknown_keys", "parameter_file_text", "reference_markdown"]
 
-KINDS = ("double", "double_array", "string", "bool")
+KINDS = ("double", "double_array", "string", "string_array", "bool", "integer")
 MODES = ("lock_step", "real_time")
+#: a ROS 2 topic name, absolute, relative or private (rcl's rules)
+_TOPIC = re.compile(r"(/|~/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+#: how the simulator takes its commands (coop_sim ``command_interface``)
+COMMAND_INTERFACES = ("joint_state", "group")
 
 
 @dataclass(frozen=True)
@@ -31,7 +38,8 @@ class Parameter:
     """One declared parameter.
 
     ``minimum``/``maximum`` bound every value (inclusive); ``positive`` asks for
-    every value > 0.  ``size`` of an array: a number, ``"links"`` (one per link of
+    every value > 0; ``choices`` of a string are its allowed values, of a string
+    array the names it must order (each once).  ``size`` of an array: a number, ``"links"`` (one per link of
     an arm) or ``"joints"`` (one per joint of both arms).  ``mutable_on``: the
     nodes that accept a change at run time (elsewhere it is read-only).
     """
@@ -47,6 +55,8 @@ class Parameter:
     size: int | str | None = None
     choices: tuple[str, ...] = ()
     mutable_on: tuple[str, ...] = ()
+    #: a string that names a ROS topic (empty: none)
+    topic: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -75,12 +85,29 @@ class Parameter:
                 raise ParameterError(f"{label} must be a string, got {value!r}")
             if self.choices and value not in self.choices:
                 raise ParameterError(f"{label} must be one of {', '.join(self.choices)}; got {value!r}")
+            if self.topic and value and not _TOPIC.fullmatch(value):
+                raise ParameterError(f"{label} must be a ROS topic name (tokens of letters, digits "
+                                     f"and _, not starting with a digit, separated by /), got {value!r}")
             return value
+        if self.kind == "string_array":
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") \
+                    or not all(isinstance(v, str) for v in value):
+                raise ParameterError(f"{label} must be a list of strings, got {value!r}")
+            items = list(value)
+            if self.choices and sorted(items) != sorted(self.choices):
+                raise ParameterError(f"{label} must name each of {', '.join(self.choices)} once, "
+                                     f"in any order; got {items!r}")
+            return items
         if self.kind == "double":
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ParameterError(f"{label} must be a number, got {value!r}")
             self._check_numbers([float(value)], label, value)
             return float(value)
+        if self.kind == "integer":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ParameterError(f"{label} must be an integer, got {value!r}")
+            self._check_numbers([float(value)], label, value)
+            return int(value)
         if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
             raise ParameterError(f"{label} must be a list of numbers, got {value!r}")
         items = list(value)
@@ -161,6 +188,12 @@ SHARED: tuple[Parameter, ...] = (
        size=3, mutable_on=_GAINS_ON),
     _p("gains.squeeze", "double", 0.0, "N", "object_space_force law: desired normal force "
        "along the grasp axis (> 0 compresses)", mutable_on=_GAINS_ON),
+    _p("group_command_topic", "string", "", "", "ros2_control's group interface: the controller "
+       "also publishes each command as std_msgs/Float64MultiArray here (a "
+       "JointGroupEffortController's /<controller_name>/commands), the simulator with "
+       "command_interface group takes it (empty: off)", topic=True),
+    _p("joints", "string_array", list(JOINT_NAMES), "", "joint order of the group commands (the "
+       "JointGroupEffortController's joints)", choices=JOINT_NAMES),
 )
 
 #: each node's own section
@@ -177,6 +210,10 @@ NODES: dict[str, tuple[Parameter, ...]] = {
         _p("wait_for_controller", "bool", True, "", "lock-step: before its first command, wait "
            "for a controller (on effort_commands, holding a joint_reference) instead of "
            "stepping on the fallback"),
+        _p("command_interface", "string", "joint_state", "", "joint_state: stamped "
+           "sensor_msgs/JointState on effort_commands; group: ros2_control's Float64MultiArray "
+           "on group_command_topic (real_time only: it carries no stamp)",
+           choices=COMMAND_INTERFACES),
         _p("exit_on_finish", "bool", True, "", "at the end of a run with a duration, print a "
            "summary line and end the process with status 0 (false: stay up)"),
         _p("command_timeout", "double", 1.0, "s", "lock-step: wall seconds to wait for a command "
@@ -218,6 +255,21 @@ NODES: dict[str, tuple[Parameter, ...]] = {
            mutable_on=("coop_controller",)),
         _p("soft_start_time", "double", 0.5, "s", "time over which a soft start's reference shift "
            "dies out", minimum=1e-3, maximum=60.0, mutable_on=("coop_controller",)),
+    ),
+    # the Foxglove bridge (coop_foxglove): declares only these, not the shared ones
+    "coop_foxglove": (
+        _p("host", "string", "127.0.0.1", "", "address the Foxglove WebSocket server binds to; "
+           "anything but a loopback address (127.x.x.x, ::1, localhost) needs allow_remote"),
+        _p("port", "integer", 8765, "", "TCP port of the WebSocket server (0: any free port)",
+           minimum=0, maximum=65535),
+        _p("allow_remote", "bool", False, "", "allow a host that is not a loopback address: the "
+           "graph's topics, parameters and services are then open to the network"),
+        _p("sim_time", "bool", True, "", "log times and the server time from /clock (simulated "
+           "time, as in the recorded bags); false: the wall-clock receive time"),
+        _p("parameter_nodes", "string", "coop_controller", "", "comma-separated nodes whose "
+           "parameters the parameter panel shows and sets, through each node's own validation"),
+        _p("relay_period", "double", 0.02, "s", "wall seconds between two relays of the subscribed "
+           "topics (read in batches, off the executor)", minimum=1e-3, maximum=1.0),
     ),
 }
 
@@ -310,6 +362,9 @@ def _yaml_value(value: Any) -> str:
         return text.replace("e", ".0e", 1) if "e" in text and "." not in text else text
     if isinstance(value, list):
         return "[" + ", ".join(_yaml_value(v) for v in value) + "]"
+    if isinstance(value, str) and (not value or value.strip() != value or value[0] in "'\"[{&*!|>%@`#"
+                                   or ": " in value):
+        return "'" + value.replace("'", "''") + "'"
     return str(value)
 
 
@@ -355,7 +410,10 @@ def reference_markdown() -> str:
         for parameter in SHARED if section == "/**" else NODES[section]:
             rules = []
             if parameter.choices:
-                rules.append("one of " + ", ".join(f"`{c}`" for c in parameter.choices))
+                rules.append(("each once, any order: " if parameter.kind == "string_array" else "one of ")
+                             + ", ".join(f"`{c}`" for c in parameter.choices))
+            if parameter.topic:
+                rules.append("a topic name, or empty")
             if parameter.positive:
                 rules.append("> 0")
             if parameter.minimum is not None or parameter.maximum is not None:

@@ -30,7 +30,8 @@ __all__ = ["descriptor", "declare_parameters", "check_values", "Rejections",
            "guard_parameter_updates", "register_command_line"]
 
 _TYPES = {"double": ParameterType.PARAMETER_DOUBLE, "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
-          "string": ParameterType.PARAMETER_STRING, "bool": ParameterType.PARAMETER_BOOL}
+          "string": ParameterType.PARAMETER_STRING, "bool": ParameterType.PARAMETER_BOOL,
+          "string_array": ParameterType.PARAMETER_STRING_ARRAY}
 _PYTHON = {"double": float, "string": str, "bool": bool}
 
 #: the command-line parameter sources of each context started by coop_ros.runtime.run_node
@@ -76,6 +77,9 @@ def _typed(parameter: schema.Parameter, value: Any, source: str) -> Any:
             raise ParameterError(f"parameter '{parameter.name}' ({source}) must be a list of floats, "
                                  f"got {list(value)!r} ({' and '.join(kinds) or 'empty'}); write every "
                                  f"value with a decimal point, e.g. 25.0")
+    elif parameter.kind == "string_array":
+        if isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value):
+            return list(value)
     elif type(value) is _PYTHON[parameter.kind]:
         return value
     raise ParameterError(f"parameter '{parameter.name}' ({source}) must be a "
@@ -113,7 +117,7 @@ def declare_parameters(node: Node, section: str) -> dict[str, Any]:
             value = node.declare_parameter(parameter.name, value, descriptor(parameter, section)).value
         except ParameterException as exc:
             raise ParameterError(f"parameter '{parameter.name}': {exc}") from None
-        values[parameter.name] = list(value) if parameter.kind == "double_array" else value
+        values[parameter.name] = list(value) if parameter.kind.endswith("_array") else value
     links = len(values.get("arm.link_lengths", [])) or 3
     for parameter in schema.parameters_of(section):
         parameter.check(values[parameter.name], links)

@@ -21,6 +21,7 @@ from rclpy.signals import SignalHandlerOptions
 from coop_model.command_line import split_ros_arguments
 from coop_model.parameters import ParameterError, check_parameter_file
 
+from .dds import use_project_profile
 from .parameters import register_command_line
 
 __all__ = ["make_executor", "spin_until", "run_node", "ros_argument_error"]
@@ -80,6 +81,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
               f"ROS arguments, e.g. --ros-args -p duration:=1.0 (see docs/parameters.md)",
               file=sys.stderr)
         return 1
+    use_project_profile()
     try:
         rclpy.init(args=rcl_args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl's UnknownROSArgsError / RCLError: bad ROS arguments

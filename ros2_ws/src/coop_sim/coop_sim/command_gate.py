@@ -9,6 +9,10 @@ counted by reason and never applied.
 command is held for ``hold_timeout`` seconds of simulated time, then the arms are
 braked: ``tau = tau_g(q) - B qd`` with the simulator's own (true) gravity torques and
 a damping B, a controlled stop that neither drops nor squeezes the object.
+
+:class:`GroupCommandGate` checks ros2_control's group commands
+(std_msgs/Float64MultiArray, :mod:`coop_model.group_interface`) the same way, except
+for the stamp they do not carry: size and finite values.
 """
 from __future__ import annotations
 
@@ -22,8 +26,9 @@ from numba import njit
 
 from coop_model import cdr
 from coop_model.cdr import align
+from coop_model.group_interface import GroupOrder
 
-__all__ = ["CommandRejected", "CommandGate", "Fallback", "REJECTION_REASONS"]
+__all__ = ["CommandRejected", "CommandGate", "GroupCommandGate", "Fallback", "REJECTION_REASONS"]
 
 #: Reasons a command is rejected, as counted and reported on ``diagnostics``.
 REJECTION_REASONS = ("joint_names", "size", "non_finite", "stale", "future", "malformed")
@@ -228,6 +233,49 @@ class CommandGate:
             "future": lambda: f"stamp {stamp_ns} ns later than the state {newest_ns} ns",
         }
         return CommandRejected(reason, details[reason])
+
+
+@dataclass
+class GroupCommandGate:
+    """Validates serialized group commands (std_msgs/Float64MultiArray CDR, one effort
+    per joint in ``order``) and counts what it rejects, with CommandGate's reasons."""
+
+    order: GroupOrder
+    rejected: Counter = field(default_factory=Counter)
+
+    def __post_init__(self) -> None:
+        self._last_bad: CommandRejected | None = None
+
+    def newest_valid(self, messages: Sequence[bytes]) -> np.ndarray | None:
+        """The torque (the project's joint order) of the newest valid command among
+        ``messages`` (oldest first), or None; each invalid one is counted."""
+        best = None
+        for data in messages:
+            try:
+                best = self._judge(data)
+            except CommandRejected as exc:
+                self.rejected[exc.reason] += 1
+                self._last_bad = exc
+        return best
+
+    def last_rejection(self) -> CommandRejected | None:
+        """The newest command :meth:`newest_valid` rejected, or None."""
+        return self._last_bad
+
+    def _judge(self, data: bytes) -> np.ndarray:
+        n = len(self.order.joints)
+        try:
+            values = cdr.float64_multi_array(data)
+        except (ValueError, IndexError, UnicodeDecodeError, struct.error):
+            raise CommandRejected("malformed", lambda: f"{len(data)} bytes that are not a "
+                                                       f"Float64MultiArray") from None
+        if values.shape != (n,):
+            raise CommandRejected("size", lambda: f"expected {n} efforts (joints "
+                                                  f"{list(self.order.joints)}), got {values.size}")
+        if not np.isfinite(values).all():
+            shown = values.tolist()
+            raise CommandRejected("non_finite", lambda: f"efforts {shown}")
+        return self.order.from_group(values)
 
 
 @dataclass

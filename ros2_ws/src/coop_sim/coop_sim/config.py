@@ -28,6 +28,10 @@ class SimConfig:
     duration: float
     autostart: bool
     wait_for_controller: bool
+    #: "joint_state" (effort_commands) or "group" (ros2_control's Float64MultiArray)
+    command_interface: str
+    group_command_topic: str
+    joints: tuple[str, ...]
     exit_on_finish: bool
     command_timeout: float
     hold_timeout: float
@@ -44,9 +48,21 @@ class SimConfig:
         for parameter in schema.NODES["coop_sim"]:
             if parameter.name not in own:
                 raise ParameterError(f"parameter '{parameter.name}' is missing")
+        group = schema.validate("/**", values, complete=False)
+        topic, joints = group.get("group_command_topic", ""), group.get("joints", schema.JOINT_NAMES)
+        if own["command_interface"] == "group":
+            if own["mode"] != "real_time":
+                raise ParameterError("parameter 'command_interface' group needs mode real_time: a "
+                                     "Float64MultiArray carries no stamp to answer a lock-step "
+                                     "state with (use joint_state, or set mode:=real_time)")
+            if not topic.strip():
+                raise ParameterError("parameter 'command_interface' group needs "
+                                     "'group_command_topic', e.g. /effort_controller/commands")
         return cls(shared=shared, true_radius=own["true_radius"], mode=own["mode"],
                    duration=own["duration"], autostart=own["autostart"],
-                   wait_for_controller=own["wait_for_controller"], exit_on_finish=own["exit_on_finish"],
+                   wait_for_controller=own["wait_for_controller"],
+                   command_interface=own["command_interface"], group_command_topic=topic,
+                   joints=tuple(joints), exit_on_finish=own["exit_on_finish"],
                    command_timeout=own["command_timeout"], hold_timeout=own["hold_timeout"],
                    brake_damping=np.array(own["brake_damping"]),
                    effort_limit=np.array(own["effort_limit"]),

@@ -53,18 +53,21 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from coop_model.cooperative import JOINT_NAMES
+from coop_model.group_interface import GroupOrder
 from coop_model.rolling import RollingSamples
 from coop_ros import topics
+from coop_ros.dds import DISCOVERY_SETTLE, participant_of
 from coop_ros.diagnostics import HEARTBEAT_PERIOD, DiagnosticsMessage, Throttle, heartbeat
 from coop_ros.parameters import declare_parameters, guard_parameter_updates
 from coop_ros.peer_mode import PeerMode
 from coop_ros.polled import PolledSubscription
 from coop_ros.runtime import run_node
 
-from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected
+from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, GroupCommandGate
 from .config import SimConfig
 from .simulator import ClosedChainSimulator
 from .state_topics import StateTopics
@@ -96,6 +99,8 @@ class SimNode(Node):
         config = self._config
         self._plant = config.plant()
         self._gate = CommandGate(JOINT_NAMES)
+        #: ros2_control's group commands, counted with the others
+        self._group_gate = GroupCommandGate(GroupOrder(config.joints), self._gate.rejected)
         self._warn = Throttle(1.0)
         self._last_applied_ns = -1
         self._published_ns = -1
@@ -110,6 +115,9 @@ class SimNode(Node):
         self.waiting_for: str | None = None
         self._waiting_log = Throttle(WAITING_LOG_PERIOD)
         self._waiting_log.ready()         # the first line comes when the waiting starts
+        self._created = time.monotonic()
+        #: when the controller's endpoints were first seen (monotonic s; None: not there)
+        self._controller_seen: float | None = None
 
         self._topics = StateTopics(self)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.STREAM_QOS)
@@ -120,6 +128,9 @@ class SimNode(Node):
         if config.mode == "lock_step":
             self.create_subscription(JointState, topics.EFFORT_COMMANDS, self._on_command,
                                      topics.STREAM_QOS, raw=True)
+        elif config.command_interface == "group":       # ros2_control's, no stamps
+            self._inbox = PolledSubscription(self, Float64MultiArray, config.group_command_topic,
+                                             topics.command_qos(), "command_reader")
         else:
             self._inbox = PolledSubscription(self, JointState, topics.EFFORT_COMMANDS,
                                              topics.command_qos(), "command_reader")
@@ -209,12 +220,18 @@ class SimNode(Node):
             self.waiting_for = None
             return None
         controller = self._peer.peer_node
-        if not any(e.node_name == controller for e in self.get_subscriptions_info_by_topic(
-                topics.JOINT_STATES)) or not any(e.node_name == controller for e in
-                                                 self.get_publishers_info_by_topic(topics.EFFORT_COMMANDS)):
+        readers = [e for e in self.get_subscriptions_info_by_topic(topics.JOINT_STATES)
+                   if e.node_name == controller]
+        writers = [e for e in self.get_publishers_info_by_topic(topics.EFFORT_COMMANDS)
+                   if e.node_name == controller]
+        if not readers or not writers:
             why = "a controller on effort_commands"
+            self._controller_seen = None
         elif self._peer.values.get("reference") != "received":
             why = "joint_reference (the controller holds none: is the IK running?)"
+        elif self._discovery_unsettled(readers + writers):
+            why = (f"discovery to settle ({DISCOVERY_SETTLE} s after a node in another process "
+                   f"appears, so that a recorder started before the run records all of it)")
         else:
             self.waiting_for = None
             return None
@@ -222,6 +239,19 @@ class SimNode(Node):
             self.get_logger().info(f"waiting for {why}")
         self.waiting_for = why
         return why
+
+    def _discovery_unsettled(self, controller: list) -> bool:
+        """Whether this node or its controller, when they are in different processes
+        (DDS participants), appeared less than DISCOVERY_SETTLE s ago: a third process
+        (``coop_bag record``) may not have matched them yet (:mod:`coop_ros.dds`)."""
+        own = {participant_of(e.endpoint_gid) for e in self.get_publishers_info_by_topic(
+            topics.JOINT_STATES) if e.node_name == self.get_name()}
+        if {participant_of(e.endpoint_gid) for e in controller} <= own:
+            return False                 # one participant: nothing left to discover
+        now = time.monotonic()
+        if self._controller_seen is None:
+            self._controller_seen = now
+        return now - max(self._created, self._controller_seen) < DISCOVERY_SETTLE
 
     def emergency_stop(self) -> str:
         """Brake the arms from the next step on, until :meth:`release` (``~/emergency_stop``)."""
@@ -275,14 +305,16 @@ class SimNode(Node):
 
     def _take_command(self, items: list[tuple[bytes, Mapping[str, int]]]) -> np.ndarray | None:
         """Real time: the newest valid command among those that came since the last
-        tick, answering a state newer than the last applied command, or None."""
+        tick, answering a state newer than the last applied command (a group command:
+        the newest valid one), or None."""
         rejected = sum(self._gate.rejected.values())
+        if self._config.command_interface == "group":
+            torque = self._group_gate.newest_valid([data for data, _ in items])
+            self._note_rejections(rejected, self._group_gate.last_rejection)
+            return torque
         found = self._gate.newest_valid([data for data, _ in items], self._last_applied_ns + 1,
                                         self._published_ns, repeat_ns=self._last_applied_ns)
-        if sum(self._gate.rejected.values()) > rejected:
-            self._last_rejection = self._gate.last_rejection()
-            if self._warn.ready():
-                self.get_logger().warning(f"rejected effort command: {self._last_rejection}")
+        self._note_rejections(rejected, self._gate.last_rejection)
         if found is None:
             return None
         index, self._last_applied_ns, torque = found
@@ -290,6 +322,14 @@ class SimNode(Node):
         if sent_ns is not None:
             self._round_trip_us.append((items[index][1]["received_timestamp"] - sent_ns) * 1e-3)
         return torque
+
+    def _note_rejections(self, before: int, last: Callable[[], object]) -> None:
+        """Keep and log (at most once a second) the newest rejection, if the count
+        of rejected commands grew past ``before``."""
+        if sum(self._gate.rejected.values()) > before:
+            self._last_rejection = last()
+            if self._warn.ready():
+                self.get_logger().warning(f"rejected effort command: {self._last_rejection}")
 
     def _lock_step_watchdog(self) -> None:
         if not self._running or self._plant.finished:
