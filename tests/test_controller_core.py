@@ -171,3 +171,18 @@ def test_a_reference_keeps_copies_of_its_arrays(q0):
     q[:] = 0.0
     np.testing.assert_array_equal(reference.q[0], q0)
     assert (reference.t0_ns, reference.dt_ns, len(reference)) == (5 * MS, MS, 2)
+
+
+def test_a_reference_far_from_the_states_names_the_likely_cause_per_mode(q0):
+    """Lock-step: two clocks (the IK not on /clock); real time, where both are wall
+    clocks: a plan that ended long ago (or starts far ahead)."""
+    q = np.tile(q0, (2, 1))
+    reference = JointReference.from_times([5 * MS, 6 * MS], q, np.zeros_like(q), np.zeros_like(q))
+    assert reference.clock_mismatch(30_000 * MS) is None            # 30 s after: still the plan's clock
+    lock_step = reference.clock_mismatch(100_000 * MS)
+    assert "different clocks" in lock_step and "use_sim_time:=true on the IK" in lock_step
+    ended = reference.clock_mismatch(100_000 * MS, lock_step=False)
+    assert "the plan ended 100.0 s ago" in ended
+    assert "publish a new goal on object/goal" in ended and "different clocks" not in ended
+    ahead = JointReference.from_times([100_000 * MS, 100_001 * MS], q, np.zeros_like(q), np.zeros_like(q))
+    assert "starts 100.0 s ahead" in ahead.clock_mismatch(0, lock_step=False)

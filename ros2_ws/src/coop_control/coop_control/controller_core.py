@@ -123,18 +123,26 @@ class JointReference:
         """The time of the plan's last point."""
         return self.t0_ns + (len(self.q) - 1) * self.dt_ns
 
-    def clock_mismatch(self, stamp_ns: int) -> str | None:
+    def clock_mismatch(self, stamp_ns: int, lock_step: bool = True) -> str | None:
         """Why a state stamped ``stamp_ns`` cannot be on this plan's clock (more than
-        :data:`MAX_REFERENCE_LAG` before its start or after its end: a wall-clock plan on
-        a simulated-time graph, or the other way round), or None.  A state somewhat
-        before the start is normal: the IK's ``start_delay``."""
+        :data:`MAX_REFERENCE_LAG` before its start or after its end), or None.  A state
+        somewhat before the start is normal: the IK's ``start_delay``.  In lock-step
+        the likely cause is a wall-clock plan on a simulated-time graph (or the other
+        way round); in real time, where both run on the wall clock, a plan that ended
+        long ago (or starts far ahead)."""
         lag = MAX_REFERENCE_LAG * 1e9
         if self.t0_ns - lag <= stamp_ns <= self.end_ns + lag:
             return None
-        return (f"joint_reference covers t = {self.t0_ns * 1e-9:.3f} s to {self.end_ns * 1e-9:.3f} s "
-                f"but the joint states are stamped t = {stamp_ns * 1e-9:.3f} s: the IK and the "
-                f"simulator run on different clocks (in lock-step every node must follow the "
-                f"simulator's /clock: use_sim_time:=true on the IK)")
+        covers = (f"joint_reference covers t = {self.t0_ns * 1e-9:.3f} s to {self.end_ns * 1e-9:.3f} s "
+                  f"but the joint states are stamped t = {stamp_ns * 1e-9:.3f} s")
+        if lock_step:
+            return (f"{covers}: the IK and the simulator run on different clocks (in lock-step "
+                    f"every node must follow the simulator's /clock: use_sim_time:=true on the IK)")
+        when = ("ended" if stamp_ns > self.end_ns else "starts")
+        return (f"{covers}: the plan {when} {abs(stamp_ns - (self.end_ns if when == 'ended' else self.t0_ns)) * 1e-9:.1f} s "
+                f"{'ago' if when == 'ended' else 'ahead'}, or the IK runs on another clock than the "
+                f"states (real time: use_sim_time:=false on every node); publish a new goal on "
+                f"object/goal for a new plan")
 
     def sample(self, stamp_ns: int) -> Reference:
         """The sample for a state stamped ``stamp_ns``: round((t - t0) / dt), held
@@ -251,7 +259,7 @@ class ControllerCore:
         elif wrenches is None and self.lock_step:
             return self._none(WAITING, "waiting for the wrist wrenches of this state")
         if self.clock_mismatch is None:
-            self.clock_mismatch = reference.clock_mismatch(stamp_ns)
+            self.clock_mismatch = reference.clock_mismatch(stamp_ns, self.lock_step)
         t = stamp_ns * 1e-9
         sample = reference.sample(stamp_ns)
         soft = self.soft_start

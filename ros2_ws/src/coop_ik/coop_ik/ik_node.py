@@ -1,8 +1,8 @@
 """``coop_ik``: the inverse-kinematics node, a thin wrapper of :class:`ClikPlanner`.
 
 On start it plans the parameter file's task (from the nominal initial configuration
-to ``goal_pose`` over ``motion_duration`` s, starting ``start_delay`` s after its clock's
-now: t = 0 in lock-step before the simulator runs) and publishes it on
+to ``goal_pose`` over ``motion_duration`` s, starting ``start_delay`` s after the plan
+is ready by its clock: t = 0 in lock-step before the simulator runs) and publishes it on
 ``joint_reference``.  A pose on ``object/goal`` re-plans from the end of the current
 reference, starting at the later of the goal's stamp and the current plan's end.
 The published reference is then the rest of the current plan (from now on), the
@@ -22,6 +22,8 @@ the plan's start time, ``time_from_start`` relative to it; QoS reliable + transi
 local, depth 1, so a controller started later still gets it.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import math
 from typing import Any, Mapping
@@ -124,16 +126,19 @@ class IkNode(Node):
                                                 topics.REFERENCE_QOS)
         self.create_subscription(PoseStamped, topics.OBJECT_GOAL, self._on_goal, 10)
         self._heartbeat = heartbeat(self, self._publish_diagnostics)
-        start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
         self.plan: JointTrajectory | None = None
         try:
-            self._publish(self._planner.plan(self._shared.initial_joint_positions,
-                                             np.array(self._values["goal_pose"]),
-                                             self._values["motion_duration"], t0=start,
-                                             hold=self._values["motion_hold"],
-                                             start_pose=self._shared.initial_object_pose))
+            plan = self._planner.plan(self._shared.initial_joint_positions,
+                                      np.array(self._values["goal_pose"]),
+                                      self._values["motion_duration"], t0=0.0,
+                                      hold=self._values["motion_hold"],
+                                      start_pose=self._shared.initial_object_pose)
         except IkError as exc:
             raise ValueError(f"parameter 'goal_pose': {exc}") from None
+        # the motion starts start_delay after the plan is out, not after planning began
+        # (on the wall clock planning takes a while; on /clock time stands still meanwhile)
+        start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
+        self._publish(dataclasses.replace(plan, t=plan.t + start))
 
     def _make_planner(self, values: Mapping[str, Any]) -> ClikPlanner:
         k_clik = schema.validate("coop_ik", values, complete=False)["k_clik"]

@@ -31,8 +31,9 @@ __all__ = ["descriptor", "declare_parameters", "check_values", "Rejections",
 
 _TYPES = {"double": ParameterType.PARAMETER_DOUBLE, "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
           "string": ParameterType.PARAMETER_STRING, "bool": ParameterType.PARAMETER_BOOL,
-          "string_array": ParameterType.PARAMETER_STRING_ARRAY}
-_PYTHON = {"double": float, "string": str, "bool": bool}
+          "string_array": ParameterType.PARAMETER_STRING_ARRAY,
+          "integer": ParameterType.PARAMETER_INTEGER}
+_PYTHON = {"double": float, "string": str, "bool": bool, "integer": int}
 
 #: the command-line parameter sources of each context started by coop_ros.runtime.run_node
 _COMMAND_LINES: "weakref.WeakKeyDictionary[Any, CommandLineParameters]" = weakref.WeakKeyDictionary()
@@ -82,8 +83,13 @@ def _typed(parameter: schema.Parameter, value: Any, source: str) -> Any:
             return list(value)
     elif type(value) is _PYTHON[parameter.kind]:
         return value
+    hint = ""
+    if parameter.kind == "double" and type(value) is int:
+        hint = f", written with a decimal point (e.g. {float(value)!r})"
+    elif parameter.kind == "string_array" and parameter.choices:
+        hint = f" naming each of {', '.join(parameter.choices)} once"
     raise ParameterError(f"parameter '{parameter.name}' ({source}) must be a "
-                         f"{parameter.kind.replace('_', ' ')}, got {value!r}")
+                         f"{parameter.kind.replace('_', ' ')}{hint}, got {value!r}")
 
 
 def check_values(section: str, values: Mapping[str, Any], source: str) -> None:
@@ -111,8 +117,13 @@ def declare_parameters(node: Node, section: str) -> dict[str, Any]:
             raise ParameterError(f"parameter 'use_sim_time' ({source}) must be true or false, got {value!r}")
         node.set_parameters([rclpy.parameter.Parameter("use_sim_time", value=value)])
     values: dict[str, Any] = {}
+    links = len(given.get("arm.link_lengths", ([0.0] * 3,))[0] or [0.0] * 3)
     for parameter in schema.parameters_of(section):
-        value = _typed(parameter, *given[parameter.name]) if parameter.name in given else parameter.default
+        value = parameter.default
+        if parameter.name in given:
+            value = _typed(parameter, *given[parameter.name])
+            # the project's rule and message first (rclpy's range refusal reads worse)
+            parameter.check(value, links, given[parameter.name][1])
         try:
             value = node.declare_parameter(parameter.name, value, descriptor(parameter, section)).value
         except ParameterException as exc:

@@ -115,6 +115,8 @@ class SimNode(Node):
         self.waiting_for: str | None = None
         self._waiting_log = Throttle(WAITING_LOG_PERIOD)
         self._waiting_log.ready()         # the first line comes when the waiting starts
+        self._fallback_log = Throttle(WAITING_LOG_PERIOD)
+        self._fallback_log.ready()
         self._created = time.monotonic()
         #: when the controller's endpoints were first seen (monotonic s; None: not there)
         self._controller_seen: float | None = None
@@ -227,7 +229,9 @@ class SimNode(Node):
         if not readers or not writers:
             why = "a controller on effort_commands"
             self._controller_seen = None
-        elif self._peer.values.get("reference") != "received":
+        elif "reference" not in self._peer.values:
+            why = "the controller's diagnostics (whether it holds a joint_reference)"
+        elif self._peer.values["reference"] != "received":
             why = "joint_reference (the controller holds none: is the IK running?)"
         elif self._discovery_unsettled(readers + writers):
             why = (f"discovery to settle ({DISCOVERY_SETTLE} s after a node in another process "
@@ -348,6 +352,19 @@ class SimNode(Node):
                 self._publish_state()
                 return
             self._advance(None)
+            self._report_fallback()
+
+    def _report_fallback(self) -> None:
+        """Lock-step, a step without an answer: say so (the log at most every few
+        seconds, the diagnostics at once: simulated time barely moves now)."""
+        actuation = self._plant.actuation
+        if self._fallback_log.ready():
+            doing = ("braking" if actuation.braking else
+                     f"holding the last command, braking after {self._config.hold_timeout} s")
+            self.get_logger().warning(
+                f"no command for {self._config.command_timeout} s: stepping on the fallback ({doing}); "
+                f"{actuation.missed} missed so far (is the controller running?)")
+        self._publish_diagnostics(self._stamp())
 
     def _real_time_tick(self) -> None:
         started = time.perf_counter()
