@@ -23,6 +23,7 @@ setup(
         'console_scripts': [
             'case_study = coop_bringup.case_study:main',
             'coop_sweep = coop_bringup.sweep_cli:main',
+            'coop_study = coop_bringup.study_cli:main',
         ],
     },
 )

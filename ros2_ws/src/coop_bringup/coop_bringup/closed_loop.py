@@ -27,8 +27,9 @@ never applied.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 from coop_control.controller_core import ControllerCore, JointReference
@@ -215,7 +216,10 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
                     schedule: Sequence[tuple[int, int]], trajectory: JointTrajectory,
                     n_steps: int, dt: float, gains: Gains, *, soft_start: SoftStart | None = None,
                     actuation: Actuation | None = None,
-                    emergency_stop: tuple[int, int] | None = None) -> ClosedLoopRun:
+                    emergency_stop: tuple[int, int] | None = None,
+                    sensors: Callable[[int, np.ndarray, np.ndarray, np.ndarray],
+                                      tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+                    command_delay: int = 0) -> ClosedLoopRun:
     """The loop of the module docstring over an already built simulator, laws and
     reference.  ``schedule`` is a sorted list of (first sample index, index into
     ``laws``) starting at sample 0.  ``soft_start``: None for none.  ``actuation``:
@@ -223,10 +227,23 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
     fallback of the shipped ``hold_timeout`` and ``brake_damping``).
     ``emergency_stop``: (first sample on, first sample off again), or None.  A step
     that diverges raises its :class:`~coop_sim.simulator.SimulationDiverged` (the
-    simulator stays at the last good state)."""
+    simulator stays at the last good state).
+
+    ``sensors`` (None: exact measurements) is what the controller measures at sample
+    k: ``sensors(k, q, qd, tip_wrenches) -> (q, qd, tip_wrenches)`` of the true state
+    (the run records the true state; the robustness studies,
+    :mod:`coop_bringup.study_sensors`).  ``command_delay`` d >= 0 whole periods: the
+    torque applied over period k is the answer to state max(0, k - d) (before t = 0
+    the controller held the initial state), as a transport delay between the
+    controller and the joints."""
     if len(trajectory) < n_steps + 1:
         raise ValueError(f"the reference has {len(trajectory)} samples, the run needs "
                          f"{n_steps + 1}")
+    if isinstance(command_delay, bool) or not isinstance(command_delay, (int, np.integer)) \
+            or command_delay < 0:
+        raise ValueError(f"command_delay must be a whole number of periods >= 0, got "
+                         f"{command_delay!r}")
+    in_flight: deque = deque()            # answers on their way to the joints
     n = n_steps + 1
     if actuation is None:
         actuation = _actuation(schema.defaults("coop_sim"))
@@ -252,8 +269,9 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
             controller.set_law(laws[active])
         if emergency_stop is not None:
             plant.actuation.emergency_stop = emergency_stop[0] <= k < emergency_stop[1]
-        result = controller.update(plant.stamp_ns, state.q, state.qd, effort,
-                                   outputs.tip_wrenches)                  # 3. torque
+        q_m, qd_m, wrenches_m = (state.q, state.qd, outputs.tip_wrenches) if sensors is None \
+            else sensors(k, state.q, state.qd, outputs.tip_wrenches)      # what is measured
+        result = controller.update(plant.stamp_ns, q_m, qd_m, effort, wrenches_m)  # 3. torque
         rec["q"][k] = state.q                                             # 4. record, step
         rec["qd"][k] = state.qd
         rec["tau"][k] = np.nan if result is None else result.torque
@@ -265,7 +283,11 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
         if result is not None and result.object_space_error is not None:
             error[k] = result.object_space_error
         law_index[k] = active
-        if k < n_steps and not plant.advance(None if result is None else result.torque):
+        command = None if result is None else result.torque
+        if command_delay:
+            in_flight.extend([command] * (command_delay + 1 if k == 0 else 1))
+            command = in_flight.popleft()
+        if k < n_steps and not plant.advance(command):
             raise plant.divergence
     nominal = laws[0].model.radius
     return ClosedLoopRun(

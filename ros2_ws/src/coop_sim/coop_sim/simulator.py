@@ -133,7 +133,7 @@ class ClosedChainSimulator:
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"time step must be positive and finite, got {dt!r}")
         try:
-            x = closed_chain.rk4_step(self._arrays, self._x, tau, float(dt))
+            x = self._integrate(tau, float(dt))
         except ZeroDivisionError:
             raise SimulationDiverged(self._t, float(dt), "the constraint system became singular") from None
         code, index, value = closed_chain.divergence(self._arrays, x, MAX_SPEED, MAX_CONSTRAINT_VIOLATION)
@@ -143,6 +143,18 @@ class ClosedChainSimulator:
         self._t += float(dt)
         self._tau = tau
         self.__dict__.pop("outputs", None)
+
+    def _integrate(self, tau: np.ndarray, dt: float) -> np.ndarray:
+        """The state vector one step of dt on, under the held ``tau``: RK4, then the
+        projection.  A subclass may add joint forces here, as the robustness studies'
+        joint friction does (:mod:`coop_bringup.study_sensors`), with
+        :meth:`_joint_torque` to match."""
+        return closed_chain.rk4_step(self._arrays, self._x, tau, dt)
+
+    def _joint_torque(self) -> np.ndarray:
+        """The generalised joint force at the current state, of which :attr:`outputs`
+        gives the constraint wrenches: the held torque."""
+        return self._tau
 
     def _divergence_reason(self, code: int, index: int, value: float) -> str:
         """The bound :func:`closed_chain.divergence` found broken, in words."""
@@ -168,7 +180,7 @@ class ClosedChainSimulator:
     @cached_property
     def outputs(self) -> SimOutputs:
         """Tip, reported and internal wrenches at the current state under the held torque."""
-        _, lam = closed_chain.derivative(self._arrays, self._x, self._tau)
+        _, lam = closed_chain.derivative(self._arrays, self._x, self._joint_torque())
         pose = self._x[self.model.n_joints:self.model.n_joints + 3]
         phi = float(pose[2])
         reported = np.vstack([reported_wrench(lam[j], rotate(phi, self.model.grasp_points[j]))

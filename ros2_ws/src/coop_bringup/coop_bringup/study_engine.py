@@ -1,0 +1,221 @@
+"""Where the cases of a study run: a process pool on this machine (``local``) or a Dask
+distributed cluster (``dask``).  Both run :func:`coop_bringup.study_case.run_case` on
+each :class:`~coop_bringup.study_case.CaseTask` and hand every
+:class:`~coop_bringup.study_case.CaseResult` to the study as it arrives, in completion
+order; the study keeps them (its journal), so an engine never holds results.
+
+- ``local`` (:class:`LocalEngine`): ``jobs`` worker processes (spawned: safe beside
+  threads), at most ``jobs`` cases in flight, so that an interruption stops within
+  one case.  Workers ignore SIGINT: on Ctrl-C the study stops submitting, lets the
+  cases in flight finish (they are kept), and stops.  A worker that dies (killed,
+  out of memory, a crash in compiled code) breaks the pool: the cases it may have
+  been running are run again one at a time in a fresh process, the one that kills
+  its process again is recorded as an ``error``, and the others go on.
+- ``dask`` (:class:`DaskEngine`): ``--scheduler ADDRESS`` connects to a running
+  cluster (``dask scheduler``, ``dask worker ADDRESS``); without one a
+  ``LocalCluster`` of ``jobs`` single-threaded worker processes is started for the
+  study and closed after it.  A case is one task, named by the study's key and the
+  case index; a worker lost mid-case has its cases rescheduled by the scheduler on
+  the others (after it killed ``distributed.scheduler.allowed-failures`` + 1 workers,
+  a case is recorded as an ``error``).  The workers must be able to import this
+  project (``coop_bringup`` and its packages, the same versions: on this machine,
+  the same venv).  Cases are sent with everything they need, files included, so
+  workers need no access to the study's files.
+
+Rows depend only on their case, so both engines give the same rows, bit for bit.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Callable, Sequence
+
+from .study_case import CaseResult, CaseTask, error_result, run_case
+
+__all__ = ["ENGINES", "EngineError", "LocalEngine", "DaskEngine", "open_engine",
+           "DASK_CONNECT_TIMEOUT"]
+
+ENGINES = ("local", "dask")
+#: seconds to wait for a Dask scheduler to answer
+DASK_CONNECT_TIMEOUT = 10.0
+
+Done = Callable[[CaseResult], None]
+
+
+class EngineError(RuntimeError):
+    """An engine that cannot start (e.g. no scheduler at the address)."""
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class LocalEngine:
+    """A process pool of ``jobs`` workers on this machine (1: in this process)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int) -> None:
+        self.jobs = int(jobs)
+
+    def __enter__(self) -> "LocalEngine":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def describe(self) -> str:
+        return f"local, {self.jobs} process{'es' if self.jobs != 1 else ''}"
+
+    def run(self, tasks: Sequence[CaseTask], done: Done) -> None:
+        """Run every task, calling ``done`` with each result (module docstring)."""
+        if self.jobs == 1 or len(tasks) <= 1:
+            for task in tasks:
+                done(run_case(task))
+            return
+        queue = list(tasks)
+        while queue:
+            suspects = self._pool(queue, done, min(self.jobs, len(queue)))
+            if suspects is None:
+                return
+            for task in suspects:         # one at a time: a culprit breaks only its own pool
+                if self._pool([task], done, 1) is not None:
+                    done(error_result(task, "its worker process died while running it "
+                                            "(killed, out of memory, or a crash)"))
+
+    def _pool(self, queue: list[CaseTask], done: Done, jobs: int) -> list[CaseTask] | None:
+        """Run ``queue`` (consumed) with at most ``jobs`` in flight; None when all ran,
+        else the tasks in flight when the pool broke (the rest stay in ``queue``)."""
+        import multiprocessing
+        context = multiprocessing.get_context("spawn")
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                                   initializer=_ignore_sigint)
+        flight: dict[Future, CaseTask] = {}
+        try:
+            while queue or flight:
+                while queue and len(flight) < jobs:
+                    task = queue.pop(0)
+                    flight[pool.submit(run_case, task)] = task
+                finished, _ = wait(list(flight), return_when=FIRST_COMPLETED)
+                broken = []
+                for future in finished:
+                    task = flight.pop(future)
+                    try:
+                        done(future.result())
+                    except BrokenProcessPool:
+                        broken.append(task)
+                if broken:
+                    return broken + list(flight.values())
+            return None
+        except KeyboardInterrupt:
+            self._drain(flight, done)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    @staticmethod
+    def _drain(flight: dict[Future, CaseTask], done: Done) -> None:
+        """After Ctrl-C: keep the cases in flight as they finish (a second Ctrl-C
+        stops at once)."""
+        for future in list(flight):
+            try:
+                result = future.result()
+            except BrokenProcessPool:
+                continue
+            done(result)
+
+
+class DaskEngine:
+    """Dask distributed: a running cluster at ``scheduler``, or a LocalCluster of
+    ``jobs`` workers (module docstring)."""
+
+    name = "dask"
+
+    def __init__(self, scheduler: str | None, jobs: int) -> None:
+        self.scheduler = scheduler
+        self.jobs = int(jobs)
+        self.client = None
+        self.cluster = None
+
+    def __enter__(self) -> "DaskEngine":
+        import logging
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:  # pragma: no cover - pinned in requirements.txt
+            raise EngineError(f"--engine dask needs the 'distributed' package ({exc})") from None
+        try:
+            if self.scheduler:
+                self.client = Client(self.scheduler, timeout=DASK_CONNECT_TIMEOUT)
+            else:
+                # the workers start with SIGINT ignored (and keep it so): a Ctrl-C at the
+                # terminal stops the study, which closes the cluster, not each worker
+                # with a traceback
+                main = threading.current_thread() is threading.main_thread()
+                previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+                try:
+                    self.cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1,
+                                                processes=True, dashboard_address=None,
+                                                silence_logs=logging.ERROR)
+                finally:
+                    if main:
+                        signal.signal(signal.SIGINT, previous)
+                self.client = Client(self.cluster)
+        except (OSError, TimeoutError, ValueError) as exc:
+            self.__exit__()
+            where = f"the Dask scheduler at {self.scheduler}" if self.scheduler else \
+                "a local Dask cluster"
+            text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise EngineError(f"cannot reach {where} within {DASK_CONNECT_TIMEOUT:g} s: "
+                              f"{text}") from None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self.cluster is not None:
+            self.cluster.close()
+            self.cluster = None
+
+    def describe(self) -> str:
+        workers = len(self.client.scheduler_info().get("workers", {})) if self.client else 0
+        where = self.scheduler or "a local cluster"
+        return f"dask at {where}, {workers} worker{'s' if workers != 1 else ''}"
+
+    def run(self, tasks: Sequence[CaseTask], done: Done) -> None:
+        """Submit every task and call ``done`` with each result as it arrives."""
+        from distributed import as_completed
+        client = self.client
+        futures = {client.submit(run_case, task, key=f"coop-study-{task.context.key[:16]}-"
+                                                     f"{task.index:07d}", pure=False): task
+                   for task in tasks}
+        try:
+            for future in as_completed(list(futures)):
+                task = futures[future]
+                try:
+                    result = future.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: a row, not fatal
+                    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+                    result = error_result(task, f"dask: {type(exc).__name__}: {text}")
+                done(result)
+                future.release()
+        except KeyboardInterrupt:
+            client.cancel(list(futures))
+            raise
+
+
+def open_engine(kind: str, jobs: int, scheduler: str | None = None):
+    """The engine ``kind`` (:data:`ENGINES`), to be used as a context manager."""
+    if kind == "local":
+        return LocalEngine(jobs)
+    if kind == "dask":
+        return DaskEngine(scheduler, jobs)
+    raise EngineError(f"unknown engine {kind!r}; known: {', '.join(ENGINES)}")
+
+
+def default_jobs() -> int:
+    """Worker processes by default: the machine's cores (at most 256)."""
+    return min(max(1, os.cpu_count() or 1), 256)
