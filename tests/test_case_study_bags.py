@@ -106,8 +106,9 @@ def test_replay_into_a_fresh_controller_reproduces_the_recorded_commands_exactly
     commands = []
     listener.create_subscription(JointState, "effort_commands",
                                  lambda m: commands.append(list(m.effort)), 5000)
-    player = Player(bag, rate=1.0, topics=["/joint_states", "/joint_reference"], start_delay=1.0,
-                    context=context)
+    # lock-step: each state waits for the controller's answer (a timed replay on a loaded
+    # machine can outrun the controller: 948 of 1001 once)
+    player = Player(bag, rate=1.0, start_delay=1.0, lock_step=True, context=context)
     for node in (controller, listener, player):
         executor.add_node(node)
     try:

@@ -12,8 +12,8 @@ from pathlib import Path
 from .errors import BagError
 
 __all__ = ["Range", "CHUNK_SIZE", "CHUNK_INTERVAL", "FREE_BYTES", "QUEUE_DEPTH",
-           "DISCOVERY_PERIOD", "RATE", "START_OFFSET", "START_DELAY", "TICK", "SECONDS",
-           "SWITCH_TIME", "COUNT", "path_argument"]
+           "DISCOVERY_PERIOD", "RATE", "START_OFFSET", "START_DELAY", "TICK", "ANSWER_TIMEOUT",
+           "SECONDS", "SWITCH_TIME", "COUNT", "path_argument"]
 
 
 def _text(bound: float) -> str:
@@ -71,6 +71,8 @@ RATE = Range(0.0, 1e6, open_low=True)
 START_OFFSET = Range(0.0, 1e9)
 START_DELAY = Range(0.0)
 TICK = Range(0.0, 1.0, open_low=True)
+#: lock-step player: wall seconds to wait for the consumer's answer to a state
+ANSWER_TIMEOUT = Range(0.0, 1e6, open_low=True)
 #: durations [s] (a run's, a wall-clock stop), switch times [s]
 SECONDS = Range(0.0, open_low=True)
 SWITCH_TIME = Range(0.0)

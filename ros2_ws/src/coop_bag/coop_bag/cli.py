@@ -5,6 +5,7 @@ bags.
                     [--switch-at T --switch-to LAW] [--params-file FILE] [--use-sim-time]
                     [--ros-args ROS_ARG ... [--]]
     coop_bag play BAG [--rate R] [--start-offset S] [--topics T ...] [--remap OLD:=NEW ...]
+                  [--lock-step [--answer-topic T] [--answer-timeout S]]
                   [--ros-args ROS_ARG ... [--]]
     coop_bag analyze BAG [BAG ...] --out DIR [--force] [--position-tolerance M ...]
     coop_bag animate BAG [BAG] [--out FILE.gif|FILE.mp4] [--fps F] [--speed S]
@@ -19,7 +20,8 @@ Exit status: 0 done; 1 bad input or an expected failure (a bad option value, a
 missing, truncated or foreign file, an existing output, an unwritable place, a full
 disk), reported in one line naming the cause, without a traceback and before
 anything is created or started; 2 from ``analyze`` when a run failed its verdict
-(after everything was written).  SIGINT/SIGTERM end record and play cleanly (the bag
+(after everything was written), and from ``play --lock-step`` when a state went
+unanswered (the line names it).  SIGINT/SIGTERM end record and play cleanly (the bag
 is finished) with status 0.
 """
 from __future__ import annotations
@@ -35,8 +37,8 @@ from typing import Callable, NoReturn, Sequence
 from coop_model.verdict import add_threshold_arguments, thresholds_from_arguments
 
 from .animate import DEFAULT_FPS, DEFAULT_HEIGHT, DEFAULT_SPEED, FPS, PIXELS, SPEED
-from .checks import (CHUNK_INTERVAL, CHUNK_SIZE, QUEUE_DEPTH, RATE, SECONDS, START_DELAY,
-                     START_OFFSET, SWITCH_TIME, Range)
+from .checks import (ANSWER_TIMEOUT, CHUNK_INTERVAL, CHUNK_SIZE, QUEUE_DEPTH, RATE, SECONDS,
+                     START_DELAY, START_OFFSET, SWITCH_TIME, Range)
 from .errors import BagError
 from .metadata import run_custom_data
 from .rosargs import ROS_ARGS_HELP, check_ros_args, split_ros_args
@@ -106,7 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--stop-after", type=_number(SECONDS), metavar="SECONDS",
                      help=f"stop after this many wall-clock seconds; {SECONDS.describe()}")
 
-    play = sub.add_parser("play", help="republish a bag with its timing (node coop_player)",
+    play = sub.add_parser("play", help="republish a bag with its timing, or in lock-step "
+                                       "with a consumer (node coop_player)",
                           epilog=ROS_ARGS_HELP)
     play.add_argument("bag")
     play.add_argument("--rate", type=_number(RATE), default=1.0,
@@ -120,6 +123,17 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--delay", type=_number(START_DELAY), default=0.5,
                       help="wait this long [s] for subscribers before starting; "
                            f"{START_DELAY.describe()} (default %(default)s)")
+    play.add_argument("--lock-step", action="store_true",
+                      help="lock-step replay: after each joint_states message wait for the "
+                           "consumer's answer (a message on --answer-topic stamped like the "
+                           "state) before publishing what follows; starts once a consumer is "
+                           "there; exit 2 when an answer does not come in time")
+    play.add_argument("--answer-topic", metavar="TOPIC",
+                      help="with --lock-step: the topic of the answers, not replayed "
+                           "(default effort_commands)")
+    play.add_argument("--answer-timeout", type=_number(ANSWER_TIMEOUT), metavar="SECONDS",
+                      help="with --lock-step: wall seconds to wait for one answer; "
+                           f"{ANSWER_TIMEOUT.describe()} (default 5)")
 
     ana = sub.add_parser("analyze", help="metrics.json, report.md and figures from bags, "
                                          "with a verdict per run (exit 2 when one failed)")
@@ -264,21 +278,42 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
 def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
     import rclpy
 
-    from .player import Player, parse_remaps
+    from .player import ANSWER_TOPIC, DEFAULT_ANSWER_TIMEOUT, Player, parse_remaps
 
     remap = parse_remaps(args.remap)
+    if not args.lock_step:
+        for option, value in (("--answer-topic", args.answer_topic),
+                              ("--answer-timeout", args.answer_timeout)):
+            if value is not None:
+                raise BagError(f"{option} goes with --lock-step")
+    lock_step = {} if not args.lock_step else {
+        "lock_step": True,
+        "answer_topic": ANSWER_TOPIC if args.answer_topic is None else args.answer_topic,
+        "answer_timeout": (DEFAULT_ANSWER_TIMEOUT if args.answer_timeout is None
+                           else args.answer_timeout)}
     stop = _install_stop_handlers()
     _ros_init(ros_args)
     try:
         player = Player(args.bag, rate=args.rate, start_offset=args.start_offset,
                         topics=args.topics, remap=remap, clock=not args.no_clock,
-                        start_delay=args.delay)
+                        start_delay=args.delay, **lock_step)
         try:
             _spin_until(player, lambda: player.done, stop)
         finally:
             published = sum(player.published.values())
+            failure, done, wall = player.failure, player.done, player.wall_s
             player.destroy_node()
-        print(f"published {published} messages", file=sys.stderr)
+        if not args.lock_step:
+            print(f"published {published} messages", file=sys.stderr)
+        else:
+            took = "" if wall is None else f" in {wall:.2f} s"
+            stopped = "" if done else " (interrupted)"
+            print(f"published {published} messages{took}{stopped}; {player.answered} of "
+                  f"{player.states} joint_states answered on {player.answer_topic}",
+                  file=sys.stderr)
+        if failure is not None:
+            print(f"coop_bag play: error: {failure}", file=sys.stderr)
+            return 2
     finally:
         rclpy.try_shutdown()
     return 0
