@@ -2,9 +2,10 @@
 
     case_study run --law object_space [--switch-at 1.0 --switch-to joint_space]
                    [--duration 2.0] [--true-radius 0.105] [--params FILE ...]
-                   [--processes] [--record DIR]
+                   [--processes] [--record DIR] [--foxglove]
     case_study all --bags bags [--force]   # the main job: both laws, recorded, analysed, animated
     case_study sweep --out bags/sweep      # radius errors x gain scales x laws (coop_sweep)
+    case_study modes [--laws ...] [--gain-scales 0.5 1 2] [--json OUT]   # the loop linearized at the goal
 
 ``run`` starts the simulator, IK and controller (by default all in this process on
 an events executor; ``--processes``: one OS process per node, as ``ros2 run`` would),
@@ -62,6 +63,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--switch-at", type=float, help="simulated time of a law switch [s]")
     run.add_argument("--switch-to", help="law to switch to at --switch-at")
     run.add_argument("--record", type=_directory, help="record every topic into this new bag directory")
+    run.add_argument("--foxglove", action="store_true",
+                     help="serve the graph live to the Foxglove app (coop_foxglove's bridge, "
+                          "ws://127.0.0.1:8765 unless a --params file's coop_foxglove section "
+                          "says otherwise)")
     _common(run)
     every = sub.add_parser("all", help="the main job: both laws, recorded, analysed and "
                                         "animated")
@@ -74,6 +79,8 @@ def _parser() -> argparse.ArgumentParser:
     _common(every)
     sub.add_parser("sweep", help="sweep radius errors and gain scales for every law "
                    "(see case_study sweep --help)", add_help=False)
+    from .modes_cli import add_modes_parser
+    add_modes_parser(sub)
     return parser
 
 
@@ -156,7 +163,7 @@ def _run_one(args: argparse.Namespace) -> int:
                          args.switch_at, args.switch_to, args.record, thresholds_from_arguments(args))
     if options.record is not None:
         outputs.check_new_directory(options.record, "--record")
-    summary = (run_in_processes if args.processes else run_in_process)(options)
+    summary = (run_in_processes if args.processes else run_in_process)(options, foxglove=args.foxglove)
     verdict: Verdict = summary["verdict"]
     missed = summary.get("missed_commands", 0)
     print(f"case study ({options.label}): {summary['simulated_s']:.3f} s simulated in "
@@ -177,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     from coop_bag.errors import BagError
     try:
         args = _parser().parse_args(argv)
+        if args.command == "modes":
+            from .modes_cli import run_modes
+            return run_modes(args)
         return _run_all(args) if args.command == "all" else _run_one(args)
     except (ParameterError, ValueError) as exc:
         print(f"case_study: error: {exc}", file=sys.stderr)

@@ -69,6 +69,13 @@ class RunOptions:
                 user[node].update(values)
         #: the user's file's values per node (empty without --params), and in force
         self.file_values = user
+        #: the user's coop_foxglove section: the bridge of ``case_study run --foxglove``
+        self.foxglove: dict[str, Any] = {}
+        bridge = {p.name for p in schema.NODES["coop_foxglove"]}
+        for path in self.user_files:
+            values = {k: v for k, v in load_parameter_file(path, "coop_foxglove").items() if k in bridge}
+            check_values("coop_foxglove", values, f"parameter file {path}")
+            self.foxglove.update(values)
         self.values = {node: {**schema.defaults(node), **user[node]} for node in NODES}
         self.nominal = CaseStudyParameters.from_parameters(self.values["coop_controller"])
         if duration < self.nominal.control_period:

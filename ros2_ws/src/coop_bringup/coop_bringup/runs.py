@@ -85,10 +85,12 @@ def _sim_summary(sim_node: Any, wall: float) -> dict[str, Any]:
             "simulated_s": sim_node.simulator.t, "wall_s": wall}
 
 
-def run_in_process(options: RunOptions, record: Path | None = None) -> dict[str, Any]:
+def run_in_process(options: RunOptions, record: Path | None = None,
+                   foxglove: bool = False) -> dict[str, Any]:
     """All nodes in this process; returns a summary (the simulator's final report,
     wall time, the verdict, and the messages recorded per topic when recording into
-    ``record``, default ``options.record``)."""
+    ``record``, default ``options.record``).  ``foxglove``: with the live bridge
+    (:mod:`coop_foxglove.bridge`) in the graph."""
     from .graph import InProcessGraph
     record = record or options.record
     recorders = []
@@ -105,11 +107,18 @@ def run_in_process(options: RunOptions, record: Path | None = None) -> dict[str,
         listener.append(_ReferenceListener(context))
         return listener[-1].node
 
+    def bridge(context):
+        from coop_foxglove.bridge import node_factory
+        node = node_factory(**options.foxglove)(context)
+        print(f"case_study: Foxglove bridge on {node.url}", file=sys.stderr)
+        return node
+
     graph = InProcessGraph(law=options.law, duration=options.duration,
                            sim=options.overrides("coop_sim", options.sim),
                            ik=options.overrides("coop_ik", options.ik),
                            controller=options.overrides("coop_controller", options.controller),
-                           extra_nodes=[reference_listener] + ([recorder] if record else []))
+                           extra_nodes=[reference_listener] + ([recorder] if record else [])
+                           + ([bridge] if foxglove else []))
     try:
         started = time.monotonic()
         graph.run(options.switches, progress=_progress(options.duration, options.label))
@@ -141,10 +150,11 @@ def _ros_args(params: dict[str, Any], params_files: list[Path]) -> list[str]:
     return args
 
 
-def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[str, Any]:
-    """One OS process per node (the installed executables); this process drives them
-    through their services and parameters, as a user with ``ros2`` would.  Returns
-    the summary of :func:`run_in_process`."""
+def run_in_processes(options: RunOptions, record: Path | None = None,
+                     foxglove: bool = False) -> dict[str, Any]:
+    """One OS process per node (the installed executables; ``foxglove``: the bridge
+    too); this process drives them through their services and parameters, as a user
+    with ``ros2`` would.  Returns the summary of :func:`run_in_process`."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -170,6 +180,8 @@ def run_in_processes(options: RunOptions, record: Path | None = None) -> dict[st
         # the runner stops the simulator itself, once it has read its final report
         "coop_sim": ["sim_node", {"autostart": False, "exit_on_finish": False, **options.sim}],
     }
+    if foxglove:
+        commands["coop_foxglove"] = ["foxglove_bridge", {}]
     if record:
         commands["coop_recorder"] = ["coop_bag", {}]
     processes: dict[str, subprocess.Popen] = {}
