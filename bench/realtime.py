@@ -17,6 +17,13 @@ simulator + controller between two bare rclpy processes doing no work
 that.  Each figure is the median over ROUNDS rounds, each round our graph then the
 peer (``*_rounds`` list the fresh fractions of every round): this machine's speed
 drifts by tens of percent between minutes.
+
+The loop-settings variant (``rt_*``): the same graph with the simulator and the
+controller at ``thread_priority`` 50, ``lock_memory`` and ``cpu_affinity`` (simulator on
+core 0, controller on core 1; ``LOOP_SETTINGS``), measured in the same rounds as the
+default graph and the peer, the two graphs' order alternating from round to round.
+``rt_applied`` is what the two processes' spinning threads ran with, read from /proc
+during the window.  ``python bench/realtime.py [--rounds N]`` prints the figures as JSON.
 """
 from __future__ import annotations
 
@@ -35,11 +42,15 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from coop_bringup.processes import stop_processes
+from coop_model.loop_settings import describe_thread
 from coop_ros.polled import PolledSubscription
 from coop_ros.runtime import make_executor
 
 DURATION = 10.0
 ROUNDS = 3
+#: the loop-settings variant: -p assignments of the simulator and of the controller
+LOOP_SETTINGS = {"sim": ["thread_priority:=50", "lock_memory:=true", "cpu_affinity:='0'"],
+                 "controller": ["thread_priority:=50", "lock_memory:=true", "cpu_affinity:='1'"]}
 
 
 def _percentiles(periods_ms: np.ndarray) -> dict:
@@ -62,21 +73,41 @@ def _bare_timer(context: Context, seconds: float = 3.0) -> np.ndarray:
     return np.diff(ticks) * 1e3
 
 
-def run() -> dict:
-    """ROUNDS rounds of (our graph for DURATION, the bare peer for DURATION), each
-    figure the median over the rounds (the machine's speed drifts between runs; each
-    round pairs ours with the peer measured right after it)."""
-    rounds = [(_our_graph(), _bare_peer()) for _ in range(ROUNDS)]
+def run(rounds_wanted: int = ROUNDS) -> dict:
+    """ROUNDS rounds of (our graph for DURATION, the same with LOOP_SETTINGS, the bare
+    peer for DURATION), each figure the median over the rounds (the machine's speed
+    drifts between runs; each round pairs ours with the peer measured right after it)."""
+    rounds, tuned = [], []
+    for index in range(rounds_wanted):
+        if index % 2 == 0:
+            ours, rt = _our_graph(), _our_graph(LOOP_SETTINGS)
+        else:
+            rt, ours = _our_graph(LOOP_SETTINGS), _our_graph()
+        bare = _bare_peer()
+        rounds.append((ours, bare))
+        tuned.append((rt, bare))
     out: dict = {}
     for key in rounds[0][0]:
-        out[key] = _median([ours[key] for ours, _ in rounds])
+        if key != "applied":
+            out[key] = _median([ours[key] for ours, _ in rounds])
+    out["applied"] = rounds[-1][0]["applied"]
     for key in rounds[0][1]:
         out[key] = _median([bare[key] for _, bare in rounds])
     out["fresh_vs_bare"] = _median([round(ours["fresh_command_fraction"] / bare["bare_fresh_fraction"], 4)
                                     for ours, bare in rounds])
     out["fresh_command_fraction_rounds"] = [ours["fresh_command_fraction"] for ours, _ in rounds]
     out["bare_fresh_fraction_rounds"] = [bare["bare_fresh_fraction"] for _, bare in rounds]
-    out["rounds"] = ROUNDS
+    out["period_p99_ms_rounds"] = [ours["period_p99_ms"] for ours, _ in rounds]
+    for key in tuned[0][0]:
+        if key != "applied":
+            out[f"rt_{key}"] = _median([rt[key] for rt, _ in tuned])
+    out["rt_fresh_vs_bare"] = _median([round(rt["fresh_command_fraction"] / bare["bare_fresh_fraction"], 4)
+                                       for rt, bare in tuned])
+    out["rt_fresh_command_fraction_rounds"] = [rt["fresh_command_fraction"] for rt, _ in tuned]
+    out["rt_period_p99_ms_rounds"] = [rt["period_p99_ms"] for rt, _ in tuned]
+    out["rt_settings"] = {node: " ".join(values) for node, values in LOOP_SETTINGS.items()}
+    out["rt_applied"] = tuned[-1][0]["applied"]
+    out["rounds"] = rounds_wanted
     context = Context()
     rclpy.init(context=context)
     out.update({f"bare_timer_period_{k}": v for k, v in _percentiles(_bare_timer(context)).items()})
@@ -89,15 +120,19 @@ def _median(values: list) -> float | int:
     return int(median) if all(isinstance(v, int) for v in values) else round(median, 6)
 
 
-def _our_graph() -> dict:
+def _our_graph(settings: dict[str, list[str]] | None = None) -> dict:
+    """One run of the real-time graph; ``settings``: extra -p assignments of the
+    simulator and the controller (LOOP_SETTINGS)."""
     bindir = Path(sys.executable).parent
     common = ["-p", "use_sim_time:=false"]
+    extra = {node: [a for value in (settings or {}).get(node, []) for a in ("-p", value)]
+             for node in ("sim", "controller")}
     commands = [
         [str(bindir / "sim_node"), "--ros-args", "-p", "mode:=real_time", "-p", "autostart:=false",
-         "-p", f"duration:={DURATION + 3.0}", *common],
+         "-p", f"duration:={DURATION + 3.0}", *common, *extra["sim"]],
         [str(bindir / "ik_node"), "--ros-args", "-p", "start_delay:=3.0", *common],
         [str(bindir / "controller_node"), "--ros-args", "-p", "mode:=real_time",
-         "-p", "control_law:=object_space", *common],
+         "-p", "control_law:=object_space", *common, *extra["controller"]],
     ]
     context = Context()
     rclpy.init(context=context)
@@ -147,6 +182,9 @@ def _our_graph() -> dict:
             spin()
         window_end = time.perf_counter()
         measured = list(arrivals)
+        # what the spinning threads (each process's main thread) ran with
+        applied = {"sim": describe_thread(processes[0].pid),
+                   "controller": describe_thread(processes[2].pid)}
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
             spin()
@@ -165,7 +203,8 @@ def _our_graph() -> dict:
     out.update({"commands": len(measured),
                 "fresh_command_fraction": round((fresh1 * steps1 - fresh0 * steps0) / steps, 6),
                 "sim_steps": steps, "sim_step_rate_hz": round(steps / (wall1 - wall0), 1),
-                "missed_commands": int(last["missed_commands"]) - int(first["missed_commands"])})
+                "missed_commands": int(last["missed_commands"]) - int(first["missed_commands"]),
+                "applied": applied})
     # the simulator's own figures over its last 1000 ticks, at the window's end
     out.update({key: float(last[key]) for key in ("command_round_trip_us_p50", "command_round_trip_us_p99",
                                                   "tick_us_p50", "tick_us_p99")})
@@ -188,3 +227,10 @@ def _bare_peer() -> dict:
         except subprocess.TimeoutExpired:
             echo.kill()
     return json.loads(ping.stdout.strip().splitlines()[-1])
+
+
+if __name__ == "__main__":
+    import argparse
+    parser = argparse.ArgumentParser(description="the real-time benchmark, with and without the loop settings")
+    parser.add_argument("--rounds", type=int, default=ROUNDS)
+    print(json.dumps(run(parser.parse_args().rounds), indent=2, sort_keys=True))

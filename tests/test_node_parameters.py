@@ -72,6 +72,9 @@ def bad_values(spec, default) -> dict[str, object]:
                 "repeated_joint": list(default[:-1]) + [default[0]], "too_few": list(default[:-1])}
     if spec.kind == "bool":
         return {"wrong_type": "yes"}
+    if spec.kind == "integer":
+        return {"wrong_type": "text", "double_for_integer": 1.0,
+                "below_range": int(spec.minimum) - 1, "above_range": int(spec.maximum) + 1}
     raise AssertionError(f"no bad values for kind {spec.kind} of {spec.name}")
 
 
@@ -98,6 +101,8 @@ def plausible_change(value):
     """A valid-looking different value of the same type."""
     if isinstance(value, bool):
         return not value
+    if isinstance(value, int):
+        return value + 1
     if isinstance(value, float):
         return value * 1.5 + 0.01
     if isinstance(value, str):

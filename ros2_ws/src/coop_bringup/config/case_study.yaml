@@ -81,6 +81,12 @@ coop_sim:
     marker_period: 0.033
     # simulated seconds between diagnostics messages [s]
     diagnostics_period: 0.1
+    # SCHED_FIFO priority (1-99) of the node's spinning thread, in its own process (ros2_control's controller manager uses 50); 0: the default policy; where the system does not permit it, a warning and normal priority
+    thread_priority: 0
+    # lock the node process's memory (mlockall, current and future pages) so that no page fault stalls its loop; where not permitted, a warning
+    lock_memory: false
+    # cores the node's spinning thread runs on, a CPU list of this machine: '0', '0,1' or '0-1' (quote a single core on the command line: -p "cpu_affinity:='1'"); empty: any core
+    cpu_affinity: ''
 
 coop_ik:
   ros__parameters:
@@ -105,6 +111,12 @@ coop_controller:
     soft_start_threshold: 0.02
     # time over which a soft start's reference shift dies out [s]
     soft_start_time: 0.5
+    # SCHED_FIFO priority (1-99) of the node's spinning thread, in its own process (ros2_control's controller manager uses 50); 0: the default policy; where the system does not permit it, a warning and normal priority
+    thread_priority: 0
+    # lock the node process's memory (mlockall, current and future pages) so that no page fault stalls its loop; where not permitted, a warning
+    lock_memory: false
+    # cores the node's spinning thread runs on, a CPU list of this machine: '0', '0,1' or '0-1' (quote a single core on the command line: -p "cpu_affinity:='1'"); empty: any core
+    cpu_affinity: ''
 
 coop_foxglove:
   ros__parameters:
@@ -120,3 +132,5 @@ coop_foxglove:
     parameter_nodes: coop_controller
     # wall seconds between two relays of the subscribed topics (read in batches, off the executor) [s]
     relay_period: 0.02
+    # most messages per second relayed per topic, the newest when due and at most one per relay_period (DDS drops the others), except on /diagnostics, /rosout, /parameter_events and latched topics: a live view of the 1 kHz topics that slows a lock-step run less; 0: every message [Hz]
+    max_rate: 0.0

@@ -57,6 +57,8 @@ class Parameter:
     mutable_on: tuple[str, ...] = ()
     #: a string that names a ROS topic (empty: none)
     topic: bool = False
+    #: a string that lists cores of this machine (a Linux CPU list; empty: none)
+    cpus: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -88,6 +90,8 @@ class Parameter:
             if self.topic and value and not _TOPIC.fullmatch(value):
                 raise ParameterError(f"{label} must be a ROS topic name (tokens of letters, digits "
                                      f"and _, not starting with a digit, separated by /), got {value!r}")
+            if self.cpus:
+                _check_cpus(value, label)
             return value
         if self.kind == "string_array":
             if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") \
@@ -135,6 +139,20 @@ class Parameter:
         high = math.inf if self.maximum is None else self.maximum
         if any(not low <= v <= high for v in numbers):
             raise ParameterError(f"{label} must lie in [{low:g}, {high:g}], got {shown!r}")
+
+
+def _check_cpus(value: str, label: str) -> None:
+    """A ParameterError unless ``value`` is a CPU list of cores this machine has."""
+    from .loop_settings import format_cpu_list, machine_cpus, parse_cpu_list
+    from .parameters import ParameterError
+    try:
+        cores = parse_cpu_list(value)
+    except ValueError as exc:
+        raise ParameterError(f"{label} must list cores such as '0', '0,1' or '0-1': {exc}") from None
+    missing = sorted(set(cores) - set(machine_cpus()))
+    if missing:
+        raise ParameterError(f"{label} names core(s) {format_cpu_list(missing)} that this machine "
+                             f"does not have (it has {format_cpu_list(machine_cpus())}), got {value!r}")
 
 
 def _p(name: str, kind: str, default: Any, unit: str, description: str, **rules: Any) -> Parameter:
@@ -196,6 +214,20 @@ SHARED: tuple[Parameter, ...] = (
        "JointGroupEffortController's joints)", choices=JOINT_NAMES),
 )
 
+#: the loop settings of a node process (coop_model.loop_settings, applied by
+#: coop_ros.runtime.run_node before it spins; ros2_control's controller manager's names)
+LOOP_SETTINGS: tuple[Parameter, ...] = (
+    _p("thread_priority", "integer", 0, "", "SCHED_FIFO priority (1-99) of the node's spinning "
+       "thread, in its own process (ros2_control's controller manager uses 50); 0: the default "
+       "policy; where the system does not permit it, a warning and normal priority",
+       minimum=0, maximum=99),
+    _p("lock_memory", "bool", False, "", "lock the node process's memory (mlockall, current and "
+       "future pages) so that no page fault stalls its loop; where not permitted, a warning"),
+    _p("cpu_affinity", "string", "", "", "cores the node's spinning thread runs on, a CPU list of "
+       "this machine: '0', '0,1' or '0-1' (quote a single core on the command line: "
+       "-p \"cpu_affinity:='1'\"); empty: any core", cpus=True),
+)
+
 #: each node's own section
 NODES: dict[str, tuple[Parameter, ...]] = {
     "coop_sim": (
@@ -230,6 +262,7 @@ NODES: dict[str, tuple[Parameter, ...]] = {
            minimum=1e-3, maximum=3600.0),
         _p("diagnostics_period", "double", 0.1, "s", "simulated seconds between diagnostics messages",
            minimum=1e-3, maximum=3600.0),
+        *LOOP_SETTINGS,
     ),
     "coop_ik": (
         _p("k_clik", "double", 500.0, "1/s", "CLIK gain K_clik (k_clik T < 2.785, RK4's limit)",
@@ -255,6 +288,7 @@ NODES: dict[str, tuple[Parameter, ...]] = {
            mutable_on=("coop_controller",)),
         _p("soft_start_time", "double", 0.5, "s", "time over which a soft start's reference shift "
            "dies out", minimum=1e-3, maximum=60.0, mutable_on=("coop_controller",)),
+        *LOOP_SETTINGS,
     ),
     # the Foxglove bridge (coop_foxglove): declares only these, not the shared ones
     "coop_foxglove": (
@@ -270,6 +304,10 @@ NODES: dict[str, tuple[Parameter, ...]] = {
            "parameters the parameter panel shows and sets, through each node's own validation"),
         _p("relay_period", "double", 0.02, "s", "wall seconds between two relays of the subscribed "
            "topics (read in batches, off the executor)", minimum=1e-3, maximum=1.0),
+        _p("max_rate", "double", 0.0, "Hz", "most messages per second relayed per topic, the "
+           "newest when due and at most one per relay_period (DDS drops the others), except on "
+           "/diagnostics, /rosout, /parameter_events and latched topics: a live view of the 1 kHz "
+           "topics that slows a lock-step run less; 0: every message", minimum=0.0, maximum=1000.0),
     ),
 }
 
@@ -414,6 +452,8 @@ def reference_markdown() -> str:
                              + ", ".join(f"`{c}`" for c in parameter.choices))
             if parameter.topic:
                 rules.append("a topic name, or empty")
+            if parameter.cpus:
+                rules.append("cores of this machine, or empty")
             if parameter.positive:
                 rules.append("> 0")
             if parameter.minimum is not None or parameter.maximum is not None:

@@ -86,10 +86,13 @@ def _typed(parameter: schema.Parameter, value: Any, source: str) -> Any:
     hint = ""
     if parameter.kind == "double" and type(value) is int:
         hint = f", written with a decimal point (e.g. {float(value)!r})"
+    elif parameter.kind == "string" and isinstance(value, (int, float)):
+        hint = f" (quote it: -p \"{parameter.name}:='{value}'\")"
     elif parameter.kind == "string_array" and parameter.choices:
         hint = f" naming each of {', '.join(parameter.choices)} once"
-    raise ParameterError(f"parameter '{parameter.name}' ({source}) must be a "
-                         f"{parameter.kind.replace('_', ' ')}{hint}, got {value!r}")
+    kind = parameter.kind.replace('_', ' ')
+    raise ParameterError(f"parameter '{parameter.name}' ({source}) must be "
+                         f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}{hint}, got {value!r}")
 
 
 def check_values(section: str, values: Mapping[str, Any], source: str) -> None:

@@ -5,6 +5,11 @@ Why ``spin_once`` in a loop rather than ``executor.spin()``: with the Jazzy whee
 waits, so timers stop firing and Python signal handlers never run.  ``spin_once``
 with a timeout returns to Python between events: timers keep their period and
 Ctrl-C works.
+
+The loop settings (``thread_priority``, ``lock_memory``, ``cpu_affinity`` of a node's
+section, :mod:`coop_model.loop_settings`) are applied by :func:`run_node` only, in the
+node's own process, to the thread that then spins: nodes created in another process's
+executor (the in-process graph, the tests) are never given them.
 """
 from __future__ import annotations
 
@@ -19,12 +24,13 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from coop_model.command_line import split_ros_arguments
+from coop_model.loop_settings import LoopSettings, describe_thread
 from coop_model.parameters import ParameterError, check_parameter_file
 
 from .dds import use_project_profile
 from .parameters import register_command_line
 
-__all__ = ["make_executor", "spin_until", "run_node", "ros_argument_error"]
+__all__ = ["make_executor", "spin_until", "run_node", "ros_argument_error", "apply_node_loop_settings"]
 
 
 def make_executor(context=None):
@@ -34,7 +40,17 @@ def make_executor(context=None):
 
 
 def spin_until(executor, stop: Callable[[], bool], context=None, timeout: float = 0.02) -> None:
-    """Run callbacks in this thread until ``stop()`` is true or the context shuts down."""
+    """Run callbacks in this thread until ``stop()`` is true or the context shuts down.
+
+    Never a busy wait, so that it is safe at real-time priority (``thread_priority``):
+    ``spin_once(timeout)`` sleeps on the events queue's condition variable until an event
+    or the timeout (an idle loop at SCHED_FIFO uses no measurable CPU,
+    tests/test_loop_settings.py); ``timeout`` only bounds how late ``stop()`` is noticed.
+    A timeout of 0 would poll, and a polling SCHED_FIFO thread leaves the rest of its
+    core the kernel's RT-throttling share (5 % here): refused.
+    """
+    if not timeout > 0.0:
+        raise ValueError(f"spin_until needs a timeout > 0 (a blocking wait), got {timeout!r}")
     while not stop() and rclpy.ok(context=context):
         executor.spin_once(timeout_sec=timeout)
 
@@ -54,6 +70,23 @@ def ros_argument_error(exc: BaseException, args: list[str]) -> str:
     return f"bad ROS arguments: {_one_line(exc)}"
 
 
+def apply_node_loop_settings(node: Node) -> LoopSettings | None:
+    """Apply ``node``'s loop settings (its parameters ``thread_priority``, ``lock_memory``,
+    ``cpu_affinity``, when it declares them) to the calling thread, which must be the one
+    that spins it; each setting the system does not permit is one warning line on the
+    node's log, and the node runs on without it.  Returns the settings (None: the node
+    has none)."""
+    if not all(node.has_parameter(name) for name in LoopSettings.NAMES):
+        return None
+    settings = LoopSettings.from_parameters(
+        {name: node.get_parameter(name).value for name in LoopSettings.NAMES})
+    if settings.requested:
+        for warning in settings.apply():
+            node.get_logger().warning(warning)
+        node.get_logger().info(f"loop settings: spinning thread {describe_thread()}")
+    return settings
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, shut down cleanly.
 
@@ -61,7 +94,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     unknown section or key) and its parameters resolved (files, then -p)
     (:func:`declare_parameters`).  Returns 0 on a clean exit, 1 when the node cannot
     start (a bad parameter, file or ROS argument: one line names it); a node that sets
-    its attribute ``exit_code`` (not None) ends the process with that status.
+    its attribute ``exit_code`` (not None) ends the process with that status.  The node's
+    loop settings are applied to this thread before it spins (:func:`apply_node_loop_settings`;
+    after the node and its executor exist, so DDS's threads keep the default policy).
     """
     argv = list(sys.argv if args is None else args)
     try:
@@ -99,6 +134,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             return 1
         executor = make_executor()
         executor.add_node(node)
+        apply_node_loop_settings(node)
         # what start-up built is permanent: freezing it keeps full collections (which
         # would walk it and cost 1 kHz periods) off the hot path
         gc.freeze()
