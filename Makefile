@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-PACKAGES := coop_model coop_ros coop_sim coop_ik coop_control coop_bag coop_bringup
+PACKAGES := coop_model coop_ros coop_sim coop_ik coop_control coop_bag coop_bringup coop_foxglove
 PACKAGE_FILES := $(foreach p,$(PACKAGES),ros2_ws/src/$(p)/setup.py ros2_ws/src/$(p)/package.xml)
 STAMP := $(VENV)/.setup-done
 

@@ -10,10 +10,36 @@
   nodes on the same executor, spun the same way (spin_once loop): the floor for one
   command/state exchange;
 - ``step_vs_bare_roundtrip``: how many bare round trips one graph step costs.
+
+The Foxglove bridge (:func:`foxglove_figures`; in-process graph, 2 s, object-space law,
+real-time factor of the stepping alone, medians over 3 interleaved rounds):
+
+- ``foxglove_speed_ratio``: the graph with the bridge and a client (its own process,
+  bench/foxglove_client.py) subscribed to every channel, over the graph without one;
+  ``foxglove_speed_ratio_spread``: the lowest and highest of the rounds' own ratios
+  (each round runs every variant back to back: the machine's load drifts less within
+  a round than across rounds);
+- ``foxglove_speed_ratio_throttled``: the same with the bridge's ``max_rate`` at
+  ``THROTTLED_RATE`` (the newest message per topic when due, a live view's rate), and
+  its ``_spread``;
+- ``foxglove_idle_ratio``: the bridge with no client, over the graph without one;
+- ``subscribed_speed_ratio``: the cheapest subscriber (depth 1, never read) on every topic,
+  over the graph without one: what any subscriber costs the graph, because the
+  simulator fills and publishes ``object/pose``, ``object/twist``, the wrenches (computed
+  only then) and the markers only while someone subscribes;
+- ``foxglove_relay_ratio``: the bridge with its client over that subscriber: the
+  bridge's own share;
+- ``foxglove_relayed_fraction``: ``joint_states`` messages the client received over
+  those published;
+- ``rtf_stepping_plain``, ``_idle``, ``_sink``, ``_client``, ``_throttled``: the medians
+  behind them.
 """
 from __future__ import annotations
 
+import json
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,12 +47,20 @@ from pathlib import Path
 import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from coop_bag.schemas import message_class
+from coop_bag.topics import GRAPH_TOPICS
 from coop_bringup.case_study import RunOptions, run_in_process, run_in_processes
+from coop_bringup.graph import InProcessGraph
+from coop_foxglove.bridge import node_factory
+from coop_ros.polled import PolledSubscription
 from coop_ros.runtime import make_executor
 
 DURATION = 2.0
+#: the bridge's max_rate for ``foxglove_speed_ratio_throttled`` (Hz)
+THROTTLED_RATE = 50.0
 
 
 def bare_roundtrip_us(count: int = 3000, warmup: int = 200) -> float:
@@ -64,6 +98,92 @@ def bare_roundtrip_us(count: int = 3000, warmup: int = 200) -> float:
     return statistics.median(gaps)
 
 
+def _stepping_rtf(variant: str) -> tuple[float, dict]:
+    """One 2 s lock-step run in this process: ``plain``, ``idle`` (bridge, no client),
+    ``sink`` (an unread depth-1 subscriber on every topic), ``client`` (bridge and a
+    client on every channel) or ``throttled`` (the same, ``max_rate`` THROTTLED_RATE);
+    simulated s per wall s from the first state to the last, and the client's message
+    counts per topic."""
+    made: list = []
+
+    def bridge(context):
+        rate = {"max_rate": THROTTLED_RATE} if variant == "throttled" else {}
+        made.append(node_factory(port=0, **rate)(context))
+        return made[-1]
+
+    def sink(context):
+        node = Node("bench_sink", context=context)
+        # the cheapest subscriber: DDS keeps one sample per topic, nothing reads it (a deep
+        # history that fills up costs more per sample than the bridge's drained one)
+        node.readers = [PolledSubscription(node, message_class(t.type_name), t.name, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE), f"r{i}")
+            for i, t in enumerate(GRAPH_TOPICS) if not t.transient_local]
+        return node
+
+    extra = {"plain": [], "idle": [bridge], "client": [bridge], "throttled": [bridge],
+             "sink": [sink]}[variant]
+    graph = InProcessGraph(law="object_space", duration=DURATION, extra_nodes=extra)
+    client = None
+    counts: dict = {}
+    try:
+        graph.spin_until(graph.discovered, 30.0, "discovery")
+        if variant in ("client", "throttled"):
+            client = subprocess.Popen([sys.executable, str(Path(__file__).with_name("foxglove_client.py")),
+                                       made[0].url], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            client.stdout.readline()
+
+            def subscribed() -> bool:
+                return all(any(e.node_name.startswith("coop_foxglove")
+                               for e in graph.sim_node.get_subscriptions_info_by_topic(t.name))
+                           for t in GRAPH_TOPICS if graph.sim_node.count_publishers(t.name))
+            graph.spin_until(subscribed, 30.0, "the bridge's subscriptions")
+        settle = time.monotonic() + 0.5
+        while time.monotonic() < settle:
+            graph.executor.spin_once(timeout_sec=0.01)
+        graph.sim_node.start()
+        started = time.monotonic()
+        graph.spin_until(lambda: graph.sim_node.finished, 300.0, "the run")
+        rtf = graph.sim_node.simulator.t / (time.monotonic() - started)
+        if client is not None:
+            settle = time.monotonic() + 0.5
+            while time.monotonic() < settle:
+                graph.executor.spin_once(timeout_sec=0.01)
+            output, _ = client.communicate("", timeout=30)
+            counts = json.loads(output.strip().splitlines()[-1])
+        return rtf, counts
+    finally:
+        if client is not None and client.poll() is None:
+            client.kill()
+            client.wait()
+        graph.close()
+
+
+def foxglove_figures(rounds: int = 3) -> dict:
+    """The Foxglove figures of the module docstring."""
+    rtf: dict[str, list[float]] = {v: [] for v in ("plain", "idle", "sink", "client", "throttled")}
+    relayed = []
+    for _ in range(rounds):
+        for variant in rtf:
+            value, counts = _stepping_rtf(variant)
+            rtf[variant].append(value)
+            if variant == "client":
+                relayed.append(counts.get("/joint_states", 0) / (round(DURATION / 1e-3) + 1))
+    median = {v: statistics.median(values) for v, values in rtf.items()}
+
+    def spread(variant: str) -> list[float]:
+        ratios = [a / b for a, b in zip(rtf[variant], rtf["plain"])]
+        return [round(min(ratios), 3), round(max(ratios), 3)]
+    return {"foxglove_speed_ratio": round(median["client"] / median["plain"], 3),
+            "foxglove_speed_ratio_spread": spread("client"),
+            "foxglove_speed_ratio_throttled": round(median["throttled"] / median["plain"], 3),
+            "foxglove_speed_ratio_throttled_spread": spread("throttled"),
+            "foxglove_idle_ratio": round(median["idle"] / median["plain"], 3),
+            "subscribed_speed_ratio": round(median["sink"] / median["plain"], 3),
+            "foxglove_relay_ratio": round(median["client"] / median["sink"], 3),
+            "foxglove_relayed_fraction": round(min(relayed), 4),
+            **{f"rtf_stepping_{v}": round(m, 3) for v, m in median.items()}}
+
+
 def run() -> dict:
     options = RunOptions("object_space", DURATION, None, None, None, None, None)
     in_process = [run_in_process(options) for _ in range(3)]
@@ -79,4 +199,5 @@ def run() -> dict:
             "rtf_in_process_recording": round(recording["simulated_s"] / recording["wall_s"], 3),
             "step_us": round(step_us, 1), "bare_roundtrip_us": round(bare, 1),
             "step_vs_bare_roundtrip": round(step_us / bare, 2),
-            "missed_commands": sum(s["missed_commands"] for s in in_process)}
+            "missed_commands": sum(s["missed_commands"] for s in in_process),
+            **foxglove_figures()}

@@ -1,11 +1,12 @@
 """Fast decoders for the CDR (XCDR1, plain) messages the bag analysis and the
-nodes read, and a fast codec for the JointState messages the nodes exchange at 1 kHz
+nodes read, a fast codec for the JointState messages the nodes exchange at 1 kHz and a
+fast encoder for the stamped geometry messages the simulator publishes at 1 kHz
 (ROS-free: struct, numpy and numba only).
 
 Each decoder returns plain numbers (no message objects), faster than rclpy's or
 rosbags' generic deserialisers (bench/results.json); :class:`JointStateCodec`
-writes the bytes rclpy's ``publish`` takes as they are (no message to fill and
-serialise) and reads its own layout by comparing bytes.  Alignment
+and :class:`StampedEncoder` write the bytes rclpy's ``publish`` takes as they are
+(no message to fill and serialise); the codec reads its own layout by comparing bytes.  Alignment
 (:func:`align`) is relative to the end of the 4-byte encapsulation header; byte
 order comes from that header.  Every decoder is cross-checked against rclpy's
 ``deserialize_message`` in the tests.
@@ -19,7 +20,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["align", "stamp_ns", "pose_stamped", "wrench_stamped", "joint_state",
-           "joint_trajectory", "float64_multi_array", "JointStateCodec"]
+           "joint_trajectory", "float64_multi_array", "JointStateCodec", "StampedEncoder"]
 
 _ORDER = {0: ">", 1: "<", 2: ">", 3: "<"}
 _LE = {"I": struct.Struct("<I"), "iI": struct.Struct("<iI"), "7d": struct.Struct("<7d"),
@@ -246,3 +247,57 @@ class JointStateCodec:
         cur = _Cursor(data, end)
         return (_time_ns(_LE, data, 4), self._name_list, cur.doubles(), cur.doubles(),
                 cur.doubles())
+
+
+class StampedEncoder:
+    """A message made of a std_msgs/Header with a fixed ``frame_id`` and then ``count``
+    float64 fields and nothing else, to CDR (little-endian) as rclpy's serializer writes
+    it (cross-checked byte for byte in the tests, padding aside: ours is zero, rclpy's
+    is left uninitialised): geometry_msgs/PoseStamped (7: position x y z, orientation
+    x y z w), TwistStamped and WrenchStamped (6: linear/force x y z, angular/torque
+    x y z), Vector3Stamped and PointStamped (3).
+
+    The encapsulation header and the frame are laid out once; one ``struct`` call
+    writes the stamp and the values (the simulator's 1 kHz topics build no message).
+    """
+
+    #: the field counts of the geometry_msgs types this layout fits
+    COUNTS = {"geometry_msgs/msg/PoseStamped": 7, "geometry_msgs/msg/TwistStamped": 6,
+              "geometry_msgs/msg/WrenchStamped": 6, "geometry_msgs/msg/Vector3Stamped": 3,
+              "geometry_msgs/msg/PointStamped": 3}
+
+    def __init__(self, count: int, frame_id: str = "") -> None:
+        if count < 1:
+            raise ValueError(f"a stamped message needs at least one float64, got {count}")
+        self.count = count
+        self.frame_id = frame_id
+        out = bytearray(12)                      # encapsulation, stamp
+        padding: set[int] = set()
+        JointStateCodec._string(out, frame_id, padding)
+        JointStateCodec._pad(out, 8, padding)
+        self._frame = bytes(out[12:])            # frame length, text, NUL, padding to 8
+        #: offsets of the padding bytes (zero here; rclpy leaves them uninitialised)
+        self.padding = frozenset(padding)
+        #: offset of the first float64
+        self.values_at = len(out)
+        self.size = len(out) + 8 * count
+        self._struct = struct.Struct(f"<4siI{len(self._frame)}s{count}d")
+
+    @classmethod
+    def for_type(cls, type_name: str, frame_id: str = "") -> "StampedEncoder":
+        """The encoder of one of :attr:`COUNTS`' types (``geometry_msgs/msg/PoseStamped``)."""
+        try:
+            return cls(cls.COUNTS[type_name], frame_id)
+        except KeyError:
+            raise ValueError(f"{type_name} is not a header followed by float64 fields only "
+                             f"(known: {', '.join(cls.COUNTS)})") from None
+
+    def pack(self, sec: int, nanosec: int, *values: float) -> bytes:
+        """The serialized message stamped (``sec``, ``nanosec``) holding ``values`` (exactly
+        ``count`` of them, in field order)."""
+        return self._struct.pack(b"\x00\x01\x00\x00", sec, nanosec, self._frame, *values)
+
+    def encode(self, stamp_ns: int, values: Sequence[float]) -> bytes:
+        """The serialized message stamped ``stamp_ns`` (>= 0) holding ``values``."""
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        return self._struct.pack(b"\x00\x01\x00\x00", sec, nanosec, self._frame, *values)

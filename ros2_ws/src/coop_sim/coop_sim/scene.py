@@ -1,8 +1,14 @@
 """``scene/markers``: the arms, the disk and the tip-force arrows as a MarkerArray,
-so that a bag can be watched in Foxglove or RViz (frame ``world``)."""
+so that a bag can be watched in Foxglove or RViz (frame ``world``).
+
+:func:`scene_markers` builds the message; :class:`SceneEncoder` writes the same
+message's CDR bytes for the simulator to publish (rclpy serializes a template once;
+each state then only writes its numbers into a copy: a few us instead of ~0.2 ms).
+"""
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -13,7 +19,7 @@ from coop_model.cooperative import CooperativeModel
 
 from .simulator import SimOutputs, SimState
 
-__all__ = ["scene_markers"]
+__all__ = ["scene_markers", "SceneEncoder", "FORCE_SCALE"]
 
 #: Newtons per metre of arrow length.
 FORCE_SCALE = 0.01
@@ -33,27 +39,98 @@ def _marker(stamp: Time, marker_id: int, kind: int, rgb: tuple[float, float, flo
     return marker
 
 
-def scene_markers(model: CooperativeModel, state: SimState, outputs: SimOutputs,
-                  stamp: Time) -> MarkerArray:
-    """Links (line strips), the disk (a cylinder) and arrows for the tip forces."""
+def _values(model: CooperativeModel, state: SimState, outputs: SimOutputs) -> list[float]:
+    """The numbers of the scene that change with the state, in :func:`_message`'s order:
+    each arm's base, joints and tip (x, y), the disk's (x, y, qz, qw), then each tip's
+    arrow (x, y of its start and its end)."""
+    values: list[float] = []
+    for arm, q in zip(model.arms, model.split(state.q)):
+        values.extend(arm.joint_positions(q).ravel().tolist())
+    x, y, phi = state.object_pose.tolist()
+    values += [x, y, math.sin(0.5 * phi), math.cos(0.5 * phi)]
+    for j, tip in enumerate(model.tip_poses(state.q)):
+        force = np.asarray(outputs.tip_wrenches[j][:2]) * FORCE_SCALE
+        values += [float(tip[0]), float(tip[1]), float(tip[0] + force[0]), float(tip[1] + force[1])]
+    return values
+
+
+def _message(model: CooperativeModel, stamp: Time, values: list[float]) -> MarkerArray:
+    """Links (line strips), the disk (a cylinder) and arrows for the tip forces, with
+    the numbers of :func:`_values`."""
     markers = []
-    for j, (arm, q) in enumerate(zip(model.arms, model.split(state.q))):
+    at = 0
+    for j, arm in enumerate(model.arms):
         links = _marker(stamp, j, Marker.LINE_STRIP, (0.2, 0.4, 0.9) if j == 0 else (0.9, 0.5, 0.1))
         links.scale.x = 0.02
-        links.points = [Point(x=float(x), y=float(y)) for x, y in arm.joint_positions(q)]
+        count = arm.dof + 1
+        links.points = [Point(x=values[at + 2 * k], y=values[at + 2 * k + 1]) for k in range(count)]
+        at += 2 * count
         markers.append(links)
     disk = _marker(stamp, 2, Marker.CYLINDER, (0.6, 0.6, 0.6))
-    disk.pose.position.x, disk.pose.position.y = float(state.object_pose[0]), float(state.object_pose[1])
-    disk.pose.orientation.z = math.sin(0.5 * state.object_pose[2])
-    disk.pose.orientation.w = math.cos(0.5 * state.object_pose[2])
+    disk.pose.position.x, disk.pose.position.y = values[at], values[at + 1]
+    disk.pose.orientation.z, disk.pose.orientation.w = values[at + 2], values[at + 3]
+    at += 4
     disk.scale.x = disk.scale.y = 2.0 * model.radius
     disk.scale.z = 0.01
     markers.append(disk)
-    for j, tip in enumerate(model.tip_poses(state.q)):
+    for j in range(len(model.arms)):
         arrow = _marker(stamp, 3 + j, Marker.ARROW, (0.1, 0.8, 0.2))
-        force = np.asarray(outputs.tip_wrenches[j][:2]) * FORCE_SCALE
-        arrow.points = [Point(x=float(tip[0]), y=float(tip[1])),
-                        Point(x=float(tip[0] + force[0]), y=float(tip[1] + force[1]))]
+        arrow.points = [Point(x=values[at], y=values[at + 1]), Point(x=values[at + 2], y=values[at + 3])]
+        at += 4
         arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.005, 0.01, 0.01
         markers.append(arrow)
     return MarkerArray(markers=markers)
+
+
+def scene_markers(model: CooperativeModel, state: SimState, outputs: SimOutputs,
+                  stamp: Time) -> MarkerArray:
+    """Links (line strips), the disk (a cylinder) and arrows for the tip forces."""
+    return _message(model, stamp, _values(model, state, outputs))
+
+
+class SceneEncoder:
+    """:func:`scene_markers` of ``model`` as CDR bytes, without building the message.
+
+    rclpy serializes the scene once with a distinct sentinel in place of each number
+    that changes (and of the stamp); the offsets of the sentinels in those bytes are
+    where :meth:`encode` writes a state's numbers into a copy.  The bytes are the
+    message :func:`scene_markers` builds (cross-checked in tests/test_scene.py); the
+    padding bytes are the template's.
+    """
+
+    _SENTINEL_STAMP = (1_234_567_891, 987_654_321)
+
+    def __init__(self, model: CooperativeModel) -> None:
+        from rclpy.serialization import serialize_message
+
+        self.model = model
+        count = sum(2 * (arm.dof + 1) for arm in model.arms) + 4 + 4 * len(model.arms)
+        # tiny, distinct doubles: nothing else in a scene has these bytes
+        sentinels = [-(1.0 + k / 64.0) * 2.0 ** -900 for k in range(count)]
+        template = serialize_message(_message(model, Time(sec=self._SENTINEL_STAMP[0],
+                                                          nanosec=self._SENTINEL_STAMP[1]), sentinels))
+        self._template = bytes(template)
+        self._offsets = [self._find(struct.pack("<d", value), 1)[0] for value in sentinels]
+        self._stamps = self._find(struct.pack("<iI", *self._SENTINEL_STAMP), len(model.arms) * 2 + 1)
+        self._double = struct.Struct("<d")
+        self._stamp = struct.Struct("<iI")
+
+    def _find(self, pattern: bytes, expected: int) -> list[int]:
+        offsets, at = [], self._template.find(pattern)
+        while at >= 0:
+            offsets.append(at)
+            at = self._template.find(pattern, at + 1)
+        if len(offsets) != expected:
+            raise RuntimeError(f"scene template: {pattern.hex()} found {len(offsets)} times, not {expected}")
+        return offsets
+
+    def encode(self, state: SimState, outputs: SimOutputs, sec: int, nanosec: int) -> bytes:
+        """The serialized :func:`scene_markers` message of ``state`` stamped (sec, nanosec)."""
+        out = bytearray(self._template)
+        pack_double = self._double.pack_into
+        for offset, value in zip(self._offsets, _values(self.model, state, outputs)):
+            pack_double(out, offset, value)
+        pack_stamp = self._stamp.pack_into
+        for offset in self._stamps:
+            pack_stamp(out, offset, sec, nanosec)
+        return bytes(out)

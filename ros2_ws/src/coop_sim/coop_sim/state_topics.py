@@ -1,11 +1,10 @@
-"""The simulator's per-state topics (message filling only, no behaviour): ``joint_states``,
+"""The simulator's per-state topics (encoding only, no behaviour): ``joint_states``,
 ``arm{1,2}/tip_wrench``, ``object/internal_wrench``, ``object/pose``,
 ``object/twist``, ``clock`` and ``scene/markers`` (:mod:`coop_sim.scene`)."""
 from __future__ import annotations
 
 import math
 
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -16,18 +15,23 @@ from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES
 from coop_ros import topics
 
-from .scene import scene_markers
+from .scene import SceneEncoder
 from .simulator import ClosedChainSimulator
 
-__all__ = ["StateTopics", "SUBSCRIBER_REFRESH"]
+__all__ = ["StateTopics", "SUBSCRIBER_REFRESH", "FRAME"]
 
 #: steps between two counts of the optional topics' subscribers
 SUBSCRIBER_REFRESH = 50
+#: the frame of the object pose, its twist and the wrenches
+FRAME = "world"
 
 
 class StateTopics:
-    """The publishers of one state and their messages, built once and refilled every
-    step (building rclpy messages costs more than publishing them)."""
+    """The publishers of one state.  Everything but ``clock`` goes out as CDR bytes
+    (filling and serializing an rclpy message costs more than publishing it):
+    ``joint_states``, the pose, the twist and the wrenches written by
+    :mod:`coop_model.cdr`, the markers by :class:`coop_sim.scene.SceneEncoder`;
+    ``clock``'s message is built once and refilled every step."""
 
     def __init__(self, node: Node) -> None:
         qos = topics.STREAM_QOS
@@ -42,21 +46,19 @@ class StateTopics:
         self._optional = (*self._tips, self._internal, self._pose, self._twist, self._markers)
         self._subscribed: set = set()
         self._msg_clock = Clock()
-        self._msg_pose = PoseStamped()
-        self._msg_twist = TwistStamped()
-        self._msg_tips = [WrenchStamped(), WrenchStamped()]
-        self._msg_internal = WrenchStamped()
-        for msg in (self._msg_pose, self._msg_twist, self._msg_internal, *self._msg_tips):
-            msg.header.frame_id = "world"
+        # the 1 kHz geometry topics go out as CDR bytes written in one struct call each
+        self._pose_cdr = cdr.StampedEncoder(7, FRAME)
+        self._vector6_cdr = cdr.StampedEncoder(6, FRAME)      # TwistStamped, WrenchStamped
+        self._scene: SceneEncoder | None = None                # built with the first markers
 
     def publish(self, sim: ClosedChainSimulator, stamp_ns: int, clock_ns: int, step: int,
                 markers: bool) -> None:
         """Publish state ``step`` stamped ``stamp_ns``: the wrist wrenches (before it,
         for a law that uses them), ``joint_states`` (the controller's trigger) at once,
         then the pose, twist, ``clock`` = ``clock_ns`` and, if ``markers``, the scene.
-        Topics nobody subscribes to are not filled nor serialized (about 40 us each
-        per step, 0.5 ms for the markers) and the wrenches are not even computed
-        (~100 us) when nobody takes them; subscribers are counted every
+        Topics nobody subscribes to are not published (the pose, the twist, each
+        wrench and the markers cost a few us each to encode and publish) and the
+        wrenches are not even computed (~20-40 us) when nobody takes them; subscribers are counted every
         ``SUBSCRIBER_REFRESH`` steps (a new one gets its first message within as
         many).  ``joint_states`` and ``clock`` always go out."""
         if step % SUBSCRIBER_REFRESH == 0:
@@ -64,32 +66,29 @@ class StateTopics:
         subscribed = self._subscribed
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         state = sim.state
-        wrenches = ((self._tips[0], self._msg_tips[0], lambda out: out.tip_wrenches[0]),
-                    (self._tips[1], self._msg_tips[1], lambda out: out.tip_wrenches[1]),
-                    (self._internal, self._msg_internal, lambda out: out.internal_wrench))
-        for publisher, msg, pick in wrenches:
-            if publisher in subscribed:
-                wrench = pick(sim.outputs)
-                msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
-                force, torque = msg.wrench.force, msg.wrench.torque
-                force.x, force.y, torque.z = float(wrench[0]), float(wrench[1]), float(wrench[2])
-                publisher.publish(msg)
+        if subscribed:
+            vector6 = self._vector6_cdr.pack
+            tip1, tip2 = self._tips
+            if tip1 in subscribed or tip2 in subscribed or self._internal in subscribed:
+                outputs = sim.outputs
+                for publisher, (fx, fy, mz) in zip(self._tips, outputs.tip_wrenches.tolist()):
+                    if publisher in subscribed:
+                        publisher.publish(vector6(sec, nanosec, fx, fy, 0.0, 0.0, 0.0, mz))
+                if self._internal in subscribed:
+                    fx, fy, mz = outputs.internal_wrench.tolist()
+                    self._internal.publish(vector6(sec, nanosec, fx, fy, 0.0, 0.0, 0.0, mz))
         self.joints.publish(self._codec.encode(stamp_ns, state.q, state.qd, sim.torque))
-        if self._pose in subscribed:
-            pose = self._msg_pose
-            pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
-            x, y, phi = state.object_pose.tolist()
-            pose.pose.position.x, pose.pose.position.y = x, y
-            pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * phi), math.cos(0.5 * phi)
-            self._pose.publish(pose)
-        if self._twist in subscribed:
-            twist = self._msg_twist
-            twist.header.stamp.sec, twist.header.stamp.nanosec = sec, nanosec
-            vx, vy, omega = state.object_twist.tolist()
-            twist.twist.linear.x, twist.twist.linear.y, twist.twist.angular.z = vx, vy, omega
-            self._twist.publish(twist)
+        if subscribed:
+            if self._pose in subscribed:
+                x, y, phi = state.object_pose.tolist()
+                self._pose.publish(self._pose_cdr.pack(sec, nanosec, x, y, 0.0, 0.0, 0.0,
+                                                       math.sin(0.5 * phi), math.cos(0.5 * phi)))
+            if self._twist in subscribed:
+                vx, vy, omega = state.object_twist.tolist()
+                self._twist.publish(vector6(sec, nanosec, vx, vy, 0.0, 0.0, 0.0, omega))
         self._msg_clock.clock.sec, self._msg_clock.clock.nanosec = divmod(clock_ns, 1_000_000_000)
         self._clock.publish(self._msg_clock)
         if markers and self._markers in subscribed:
-            self._markers.publish(scene_markers(sim.model, state, sim.outputs,
-                                                Time(sec=sec, nanosec=nanosec)))
+            if self._scene is None or self._scene.model is not sim.model:
+                self._scene = SceneEncoder(sim.model)
+            self._markers.publish(self._scene.encode(state, sim.outputs, sec, nanosec))
