@@ -357,14 +357,17 @@ class SimNode(Node):
     def _report_fallback(self) -> None:
         """Lock-step, a step without an answer: say so (the log at most every few
         seconds, the diagnostics at once: simulated time barely moves now)."""
-        actuation = self._plant.actuation
+        plant, actuation = self._plant, self._plant.actuation
+        if plant.divergence is not None or plant.finished:
+            return                           # the run's end said it all
         if self._fallback_log.ready():
             doing = ("braking" if actuation.braking else
                      f"holding the last command, braking after {self._config.hold_timeout} s")
             self.get_logger().warning(
                 f"no command for {self._config.command_timeout} s: stepping on the fallback ({doing}); "
                 f"{actuation.missed} missed so far (is the controller running?)")
-        self._publish_diagnostics(self._stamp())
+        if not self._diagnostics_due():      # else the state's own diagnostics are out
+            self._publish_diagnostics(self._stamp())
 
     def _real_time_tick(self) -> None:
         started = time.perf_counter()
@@ -430,10 +433,17 @@ class SimNode(Node):
         period = config.shared.control_period
         self._topics.publish(plant.simulator, stamp_ns, plant.stamp_ns, plant.steps,
                              plant.steps % max(1, int(round(config.marker_period / period))) == 0)
-        if plant.finished or plant.steps % max(1, int(round(config.diagnostics_period / period))) == 0:
+        if self._diagnostics_due():
             sec, nanosec = divmod(stamp_ns, 1_000_000_000)
             self._publish_diagnostics(Time(sec=sec, nanosec=nanosec))
         self._waiting_since = time.monotonic()
+
+    def _diagnostics_due(self) -> bool:
+        """Whether the state just published carries diagnostics: every
+        ``diagnostics_period`` of simulated time, and the last one."""
+        plant, config = self._plant, self._config
+        every = max(1, int(round(config.diagnostics_period / config.shared.control_period)))
+        return plant.finished or plant.steps % every == 0
 
     def _publish_idle_diagnostics(self) -> None:
         """The heartbeat: diagnostics while no step publishes them (waiting for a
