@@ -125,7 +125,9 @@ def test_a_study_survives_a_killed_worker_and_gives_the_local_engines_rows(clust
     journal = [json.loads(p.read_text()) for p in (tmp_path / "dask" / "cases").glob("*/*.json")]
     assert sorted(doc["index"] for doc in journal) == list(range(CASES))
     pids = {int(doc["worker"].rsplit(":", 1)[1]) for doc in journal}
-    assert pids <= set(workers) and len(pids) == 2
+    # the cluster's workers ran them (the killed one may not have finished any: a cold
+    # numba cache can keep its first case compiling until it is killed)
+    assert pids <= set(workers)
     # the cases the killed worker held were run again, on the other one
     lost = {int(key.rsplit("-", 1)[1]) for key in killed["keys"]}
     by_index = {doc["index"]: doc for doc in journal}
