@@ -366,11 +366,11 @@ class FoxgloveBridge(Node):
         for tid in threads:
             if tid in self._seen_threads:
                 continue
-            self._seen_threads.add(tid)
             try:
                 with open(f"/proc/self/task/{tid}/comm") as comm:
                     if comm.read().startswith("tokio"):
                         os.sched_setscheduler(int(tid), os.SCHED_BATCH, os.sched_param(0))
+                        self._seen_threads.add(tid)     # only SDK threads: ids are reused
             except OSError:
                 pass
 
