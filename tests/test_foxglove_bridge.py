@@ -586,12 +586,14 @@ def test_the_executable_refuses_bad_settings_in_one_line(args, message):
 
 def test_a_parameter_file_section_configures_the_bridge(tmp_path, context):
     from coop_model.command_line import split_ros_arguments
+    from coop_ros.parameters import register_command_line
     path = tmp_path / "bridge.yaml"
     path.write_text("coop_foxglove:\n  ros__parameters:\n    port: 0\n    sim_time: false\n")
     from coop_model.parameters import check_parameter_file
     check_parameter_file(path)          # the section is known to the schema
     _, command_line = split_ros_arguments(["x", "--ros-args", "--params-file", str(path)])
-    bridge = FoxgloveBridge(command_line=command_line, context=context)
+    register_command_line(context, command_line)        # as run_node does for its process
+    bridge = FoxgloveBridge(context=context)
     try:
         assert bridge.config.sim_time is False and bridge.port != 0
         assert bridge.get_parameter("port").value == 0

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import os
 import queue
-import sys
 from bisect import bisect_left
 import threading
 import time
@@ -41,9 +40,7 @@ from typing import Any, Callable
 import foxglove
 import rclpy
 from foxglove.websocket import Capability
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterEvent,
-                                ParameterType)
-from rclpy.exceptions import ParameterException
+from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
@@ -53,9 +50,7 @@ from coop_bag.errors import BagError
 from coop_bag.qos import recording_qos
 from coop_bag.schemas import message_class
 from coop_bag.topics import GRAPH_TOPICS
-from coop_model import schema
-from coop_model.command_line import CommandLineParameters, split_ros_arguments
-from coop_model.parameters import ParameterError
+from coop_ros.parameters import declare_parameters
 from coop_ros.polled import PolledSubscription
 from coop_ros.runtime import run_node
 
@@ -64,8 +59,7 @@ from .schemas import MESSAGE_ENCODING, message_schema, service_class, service_sc
 from .timeline import Timeline, clock_ns
 from .values import NotAParameterValue, full_name, parameter_message, split_name, to_foxglove
 
-__all__ = ["FoxgloveBridge", "BridgeError", "node_factory", "main", "declare_bridge_parameters",
-           "SERVICE_TYPES", "RELAY_DEPTH", "REQUEST_TIMEOUT", "UNTHROTTLED"]
+__all__ = ["FoxgloveBridge", "BridgeError", "node_factory", "main", "SERVICE_TYPES", "RELAY_DEPTH", "REQUEST_TIMEOUT", "UNTHROTTLED"]
 
 #: service types relayed (their requests and responses are std_srvs messages)
 SERVICE_TYPES = frozenset({"std_srvs/srv/Trigger", "std_srvs/srv/Empty", "std_srvs/srv/SetBool"})
@@ -80,63 +74,9 @@ CLOCK = "/clock"
 #: every message counts (a status, a log line, a parameter change)
 UNTHROTTLED = frozenset({"/diagnostics", "/rosout", "/parameter_events"})
 
-_ROS_TYPES = {"string": ParameterType.PARAMETER_STRING, "bool": ParameterType.PARAMETER_BOOL,
-              "integer": ParameterType.PARAMETER_INTEGER, "double": ParameterType.PARAMETER_DOUBLE}
-_PYTHON = {"string": str, "bool": bool, "integer": int, "double": float}
-
 
 class BridgeError(ValueError):
     """The bridge cannot start (one line: the address cannot be served)."""
-
-
-# ------------------------------------------------------------------- parameters
-def _descriptor(parameter: schema.Parameter) -> ParameterDescriptor:
-    unit = f" [{parameter.unit}]" if parameter.unit else ""
-    result = ParameterDescriptor(name=parameter.name, type=_ROS_TYPES[parameter.kind],
-                                 description=parameter.description + unit,
-                                 read_only=SECTION not in parameter.mutable_on)
-    if parameter.kind == "integer" and parameter.minimum is not None and parameter.maximum is not None:
-        result.integer_range = [IntegerRange(from_value=int(parameter.minimum),
-                                             to_value=int(parameter.maximum), step=1)]
-    if parameter.kind == "double" and parameter.minimum is not None and parameter.maximum is not None:
-        result.floating_point_range = [FloatingPointRange(from_value=float(parameter.minimum),
-                                                          to_value=float(parameter.maximum), step=0.0)]
-    return result
-
-
-def declare_bridge_parameters(node: Node, command_line: CommandLineParameters | None) -> dict[str, Any]:
-    """Declare the ``coop_foxglove`` section of the schema on ``node`` with the
-    project's precedence (schema defaults, the command line's files, its ``-p``, then
-    the node's ``parameter_overrides``), as :func:`coop_ros.parameters.declare_parameters`
-    does for the other nodes (which has no integer parameters).  The shared ``/**``
-    parameters are accepted and ignored: the bridge uses none.  A bad value is a
-    ParameterError naming it."""
-    given = command_line.resolve(node.get_name(), node.get_namespace()) if command_line else {}
-    unknown = schema.unknown_keys(SECTION, [name for name, (_, source) in given.items() if source == "-p"])
-    if unknown:
-        raise ParameterError("-p: " + "; ".join(unknown).replace(f" in section '{SECTION}'",
-                                                                f" of {SECTION}"))
-    if "use_sim_time" in given:
-        value, source = given["use_sim_time"]
-        if not isinstance(value, bool):
-            raise ParameterError(f"parameter 'use_sim_time' ({source}) must be true or false, got {value!r}")
-        node.set_parameters([rclpy.parameter.Parameter("use_sim_time", value=value)])
-    values: dict[str, Any] = {}
-    for parameter in schema.NODES[SECTION]:
-        value = parameter.default
-        if parameter.name in given:
-            value, source = given[parameter.name]
-            if type(value) is not _PYTHON[parameter.kind]:
-                article = "an" if parameter.kind == "integer" else "a"
-                raise ParameterError(f"parameter '{parameter.name}' ({source}) must be {article} "
-                                     f"{parameter.kind}, got {value!r}")
-            parameter.check(value, source=source)
-        try:
-            value = node.declare_parameter(parameter.name, value, _descriptor(parameter)).value
-        except ParameterException as exc:
-            raise ParameterError(f"parameter '{parameter.name}': {str(exc).splitlines()[0]}") from None
-        values[parameter.name] = parameter.check(value)
-    return values
 
 
 # ------------------------------------------------------------------ bookkeeping
@@ -239,9 +179,10 @@ class FoxgloveBridge(Node):
     """The bridge node (module docstring).  ``port`` is the port actually served
     (``port:=0`` asks for any free one); ``url`` the address to open in Foxglove."""
 
-    def __init__(self, command_line: CommandLineParameters | None = None, **kwargs: Any) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(SECTION, **kwargs)
-        self.config = BridgeConfig.from_parameters(declare_bridge_parameters(self, command_line))
+        # its own section only: the shared parameters are accepted and ignored
+        self.config = BridgeConfig.from_parameters(declare_parameters(self, SECTION, shared=False))
         config = self.config
         self._lock = threading.Lock()
         self._requests: "queue.SimpleQueue[_Request]" = queue.SimpleQueue()
@@ -706,12 +647,7 @@ def node_factory(**parameters: Any) -> Callable[[Any], FoxgloveBridge]:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run coop_foxglove foxglove_bridge``."""
-    argv = list(sys.argv if args is None else args)
-    try:
-        command_line = split_ros_arguments(argv)[1]
-    except ParameterError:
-        command_line = None      # run_node reports it, in one line
-    return run_node(lambda: FoxgloveBridge(command_line=command_line), argv)
+    return run_node(FoxgloveBridge, args)
 
 
 if __name__ == "__main__":

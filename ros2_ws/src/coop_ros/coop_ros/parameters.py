@@ -18,7 +18,8 @@ import weakref
 from typing import Any, Callable, Generic, Mapping, TypeVar
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 
@@ -63,6 +64,10 @@ def descriptor(parameter: schema.Parameter, section: str) -> ParameterDescriptor
             from_value=float(parameter.minimum if parameter.minimum is not None else -sys.float_info.max),
             to_value=float(parameter.maximum if parameter.maximum is not None else sys.float_info.max),
             step=0.0)]
+    if parameter.kind == "integer" and (parameter.minimum is not None or parameter.maximum is not None):
+        result.integer_range = [IntegerRange(
+            from_value=int(parameter.minimum if parameter.minimum is not None else -2 ** 63),
+            to_value=int(parameter.maximum if parameter.maximum is not None else 2 ** 63 - 1), step=1)]
     return result
 
 
@@ -103,11 +108,13 @@ def check_values(section: str, values: Mapping[str, Any], source: str) -> None:
             parameter.check(_typed(parameter, values[parameter.name], source), source=source)
 
 
-def declare_parameters(node: Node, section: str) -> dict[str, Any]:
+def declare_parameters(node: Node, section: str, shared: bool = True) -> dict[str, Any]:
     """Declare every parameter of ``section`` (e.g. ``coop_sim``: named by the node
     class, so that a node renamed with ``-r __node:=...`` keeps its declarations) on
-    ``node`` (module docstring for the precedence).  Returns the values in force; a
-    bad one is a ParameterError naming it."""
+    ``node`` (module docstring for the precedence), the shared ``/**`` ones first
+    unless ``shared`` is false (a node that uses none still accepts them in its
+    files and ``-p``).  Returns the values in force; a bad one is a ParameterError
+    naming it."""
     command_line = _COMMAND_LINES.get(node.context)
     given = command_line.resolve(node.get_name(), node.get_namespace()) if command_line else {}
     unknown = schema.unknown_keys(section, [name for name, (_, source) in given.items() if source == "-p"])
@@ -120,8 +127,9 @@ def declare_parameters(node: Node, section: str) -> dict[str, Any]:
             raise ParameterError(f"parameter 'use_sim_time' ({source}) must be true or false, got {value!r}")
         node.set_parameters([rclpy.parameter.Parameter("use_sim_time", value=value)])
     values: dict[str, Any] = {}
+    declared = schema.parameters_of(section) if shared else schema.NODES[section]
     links = len(given.get("arm.link_lengths", ([0.0] * 3,))[0] or [0.0] * 3)
-    for parameter in schema.parameters_of(section):
+    for parameter in declared:
         value = parameter.default
         if parameter.name in given:
             value = _typed(parameter, *given[parameter.name])
@@ -133,7 +141,7 @@ def declare_parameters(node: Node, section: str) -> dict[str, Any]:
             raise ParameterError(f"parameter '{parameter.name}': {exc}") from None
         values[parameter.name] = list(value) if parameter.kind.endswith("_array") else value
     links = len(values.get("arm.link_lengths", [])) or 3
-    for parameter in schema.parameters_of(section):
+    for parameter in declared:
         parameter.check(values[parameter.name], links)
     return values
 
@@ -162,9 +170,10 @@ def _descriptor_refusal(node: Node, parameter: rclpy.parameter.Parameter) -> str
     if parameter.type_.value != described.type:
         return (f"parameter '{parameter.name}' must be of type "
                 f"{rclpy.parameter.Parameter.Type(described.type).name}, got {parameter.type_.name}")
-    for bounds in described.floating_point_range:
-        value = parameter.value
-        if isinstance(value, float) and not bounds.from_value <= value <= bounds.to_value:
+    value = parameter.value
+    for bounds, kind in [(b, float) for b in described.floating_point_range] + \
+            [(b, int) for b in described.integer_range]:
+        if type(value) is kind and not bounds.from_value <= value <= bounds.to_value:
             return (f"parameter '{parameter.name}' must lie in [{bounds.from_value:g}, "
                     f"{bounds.to_value:g}], got {value!r}")
     return None
