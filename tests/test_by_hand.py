@@ -141,3 +141,32 @@ def test_a_second_simulator_against_the_same_ik_and_controller_gives_the_same_ru
     assert first_states == second_states == 2001
     assert second_pose == first_pose                     # lock-step: the same run, bit for bit
     assert math.dist(second_pose, GOAL) < 1e-3
+
+
+def test_the_simulator_refuses_to_run_on_the_clock_it_publishes():
+    """``use_sim_time:=true`` on the simulator would wait forever for its own /clock."""
+    result = subprocess.run([str(venv_executable("sim_node")), "--ros-args", "-p", "use_sim_time:=true"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "'use_sim_time' must be false on the simulator" in lines[0], result.stderr
+
+
+def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path):
+    processes = {"ik": start("ik", COMMANDS["ik"], tmp_path),
+                 "controller": start("controller", COMMANDS["controller"], tmp_path),
+                 "sim": start("sim", ["sim_node", "--ros-args", "-p", "duration:=60.0"], tmp_path)}
+    try:
+        deadline = time.monotonic() + 120
+        log = tmp_path / "sim.log"
+        while "controller found" not in log.read_text(errors="replace") and time.monotonic() < deadline:
+            assert processes["sim"].poll() is None, log.read_text(errors="replace")[-2000:]
+            time.sleep(0.1)
+        time.sleep(0.5)
+        processes["sim"].send_signal(signal.SIGINT)
+        assert processes["sim"].wait(timeout=60) == 0
+    finally:
+        stop_processes(processes.values())
+    lines = [line for line in log.read_text(errors="replace").splitlines() if "interrupted at t = " in line]
+    assert len(lines) == 1, log.read_text(errors="replace")[-2000:]
+    assert " s of 60 s: " in lines[0] and " s simulated in " in lines[0] and "finished:" not in lines[0]

@@ -94,7 +94,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     unknown section or key) and its parameters resolved (files, then -p)
     (:func:`declare_parameters`).  Returns 0 on a clean exit, 1 when the node cannot
     start (a bad parameter, file or ROS argument: one line names it); a node that sets
-    its attribute ``exit_code`` (not None) ends the process with that status.  The node's
+    its attribute ``exit_code`` (not None) ends the process with that status; on a signal,
+    its method ``interrupted()``, if it has one, runs before it is destroyed.  The node's
     loop settings are applied to this thread before it spins (:func:`apply_node_loop_settings`;
     after the node and its executor exist, so DDS's threads keep the default policy).
     """
@@ -140,6 +141,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         gc.freeze()
         try:
             spin_until(executor, lambda: stopping.is_set() or getattr(node, "exit_code", None) is not None)
+            if stopping.is_set() and hasattr(node, "interrupted"):
+                node.interrupted()
         finally:
             executor.remove_node(node)
             node.destroy_node()

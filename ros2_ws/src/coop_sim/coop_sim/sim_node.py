@@ -58,6 +58,7 @@ from std_srvs.srv import Trigger
 
 from coop_model.cooperative import JOINT_NAMES
 from coop_model.group_interface import GroupOrder
+from coop_model.parameters import ParameterError
 from coop_model.rolling import RollingSamples
 from coop_ros import topics
 from coop_ros.dds import DISCOVERY_SETTLE, participant_of
@@ -88,6 +89,11 @@ class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("coop_sim", **kwargs)
         self._values = declare_parameters(self, "coop_sim")
+        if self.get_parameter("use_sim_time").value:
+            # its clock would wait for the /clock it publishes itself: a silent hang
+            raise ParameterError("parameter 'use_sim_time' must be false on the simulator: it is "
+                                 "the clock (it publishes /clock); set use_sim_time:=true on the "
+                                 "other nodes instead")
         self._config = SimConfig.from_parameters(self._values)
         self._rejected_parameters = guard_parameter_updates(
             self, self._values, self._validate, self._adopt, on_refusal=self._on_parameter_refusal)
@@ -389,16 +395,30 @@ class SimNode(Node):
     def _end_finished(self) -> None:
         """The run reached ``duration``: one summary line, and with ``exit_on_finish``
         the process ends with status 0 once the last messages are out."""
-        plant, actuation = self._plant, self._plant.actuation
-        wall = max(time.monotonic() - self._wall_start, 1e-9)
-        self.get_logger().info(
-            f"finished: {plant.simulator.t:.3f} s simulated in {wall:.2f} s wall (real-time factor "
-            f"{plant.simulator.t / wall:.2f}), {actuation.missed} missed, "
-            f"{sum(self._gate.rejected.values())} rejected, {actuation.saturation_steps} saturated commands")
+        self.get_logger().info(f"finished: {self._summary()}")
         if self._config.exit_on_finish:
             for publisher in (self._topics.joints, self._pub_diag):
                 publisher.wait_for_all_acked(Duration(seconds=FINAL_DIAGNOSTICS_TIMEOUT))
             self.exit_code = 0
+
+    def _summary(self) -> str:
+        """Simulated and wall time, real-time factor, missed, rejected and saturated
+        commands of the run so far."""
+        plant, actuation = self._plant, self._plant.actuation
+        wall = max(time.monotonic() - self._wall_start, 1e-9)
+        return (f"{plant.simulator.t:.3f} s simulated in {wall:.2f} s wall (real-time factor "
+                f"{plant.simulator.t / wall:.2f}), {actuation.missed} missed, "
+                f"{sum(self._gate.rejected.values())} rejected, {actuation.saturation_steps} "
+                f"saturated commands")
+
+    def interrupted(self) -> None:
+        """Ctrl-C or SIGTERM (:func:`coop_ros.runtime.run_node`): a run that had started
+        and not ended says how far it got, in the form of the finished line."""
+        if self._running and not self._plant.finished:
+            self.get_logger().warning(f"interrupted at t = {self._plant.simulator.t:.3f} s of "
+                                      f"{self._config.duration:g} s: {self._summary()}"
+                                      if self._config.duration > 0.0 else
+                                      f"interrupted: {self._summary()}")
 
     def _end_diverged(self) -> None:
         """Report the end at the last good state (module docstring): one error line, the
