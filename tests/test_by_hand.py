@@ -170,3 +170,29 @@ def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path):
     lines = [line for line in log.read_text(errors="replace").splitlines() if "interrupted at t = " in line]
     assert len(lines) == 1, log.read_text(errors="replace")[-2000:]
     assert " s of 60 s: " in lines[0] and " s simulated in " in lines[0] and "finished:" not in lines[0]
+
+
+def test_a_second_simulator_on_the_graph_is_reported_by_both(tmp_path):
+    """Two simulators on one graph mix their states on joint_states (the controller
+    answers both): each says so, once, naming the other."""
+    processes = {"ik": start("ik", COMMANDS["ik"], tmp_path),
+                 "controller": start("controller", COMMANDS["controller"], tmp_path),
+                 "sim_a": start("sim_a", ["sim_node", "--ros-args", "-p", "duration:=60.0"], tmp_path)}
+    logs = {name: tmp_path / f"{name}.log" for name in ("sim_a", "sim_b")}
+    try:
+        time.sleep(1.0)
+        processes["sim_b"] = start("sim_b", ["sim_node", "--ros-args", "-p", "duration:=60.0"], tmp_path)
+        deadline = time.monotonic() + 120
+
+        def reported(name: str) -> bool:
+            return "another node publishes joint_states" in logs[name].read_text(errors="replace")
+        while not all(reported(name) for name in logs) and time.monotonic() < deadline:
+            assert processes["sim_a"].poll() is None and processes["sim_b"].poll() is None
+            time.sleep(0.2)
+    finally:
+        stop_processes(processes.values())
+    for name, log in logs.items():
+        lines = [line for line in log.read_text(errors="replace").splitlines()
+                 if "another node publishes joint_states" in line]
+        assert len(lines) == 1, log.read_text(errors="replace")[-2000:]
+        assert "[WARN]" in lines[0] and "/coop_sim (another node of this name)" in lines[0]

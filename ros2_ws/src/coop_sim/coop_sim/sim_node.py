@@ -77,6 +77,8 @@ __all__ = ["SimNode", "main"]
 
 #: exit status of a run with a duration that diverged
 DIVERGED_EXIT_CODE = 2
+#: wall seconds between two looks for other publishers of joint_states
+OTHERS_CHECK_PERIOD = 1.0
 #: wall seconds between two "waiting for ..." log lines
 WAITING_LOG_PERIOD = 5.0
 #: wall seconds a diverged run waits for its last diagnostics to be acknowledged
@@ -124,6 +126,10 @@ class SimNode(Node):
         self._fallback_log = Throttle(WAITING_LOG_PERIOD)
         self._fallback_log.ready()
         self._created = time.monotonic()
+        #: other nodes publishing joint_states (a second simulator, a bag replay), looked
+        #: up at most once a second (:meth:`_check_other_state_publishers`)
+        self.other_state_publishers: tuple[str, ...] = ()
+        self._others_check = Throttle(OTHERS_CHECK_PERIOD)
         #: when the controller's endpoints were first seen (monotonic s; None: not there)
         self._controller_seen: float | None = None
 
@@ -473,7 +479,28 @@ class SimNode(Node):
         if time.monotonic() - self._waiting_since >= HEARTBEAT_PERIOD or self.waiting_for is not None:
             self._publish_diagnostics(self._stamp())
 
+    def _check_other_state_publishers(self) -> None:
+        """Note the other nodes that publish ``joint_states`` (their states and ours mix
+        on the topic: the controller answers both, the bag holds both); a new set is
+        logged once, as a warning, and stays on ``diagnostics`` while it lasts."""
+        if not self._others_check.ready():
+            return
+        own = (self.get_name(), self.get_namespace())
+        endpoints = self.get_publishers_info_by_topic(topics.JOINT_STATES)
+        names = [(e.node_name, e.node_namespace) for e in endpoints]
+        others = {f"{namespace.rstrip('/')}/{name}" for name, namespace in names if (name, namespace) != own}
+        if names.count(own) > 1:               # a second simulator of the same name
+            others.add(f"{own[1].rstrip('/')}/{own[0]} (another node of this name)")
+        others = tuple(sorted(others))
+        if others and others != self.other_state_publishers:
+            self.get_logger().warning(
+                f"another node publishes joint_states: {', '.join(others)} (a second simulator or "
+                f"a bag replay?); its states and this simulator's mix on the topic, and the "
+                f"controller answers both: stop one of them")
+        self.other_state_publishers = others
+
     def _publish_diagnostics(self, stamp: Time) -> None:
+        self._check_other_state_publishers()
         plant, sim, actuation = self._plant, self._plant.simulator, self._plant.actuation
         wall = max(time.monotonic() - self._wall_start, 1e-9)
         values = {
@@ -494,6 +521,7 @@ class SimNode(Node):
             "diverged": str(self.diverged).lower(),
             "rejected_parameters": str(self._rejected_parameters.count),
             "last_rejection": str(self._last_rejection) or "none",
+            "other_state_publishers": ",".join(self.other_state_publishers) or "none",
         }
         values.update({f"rejected_{reason}": str(count) for reason, count in self.rejected_commands.items()})
         for key, samples in (("command_round_trip_us", self._round_trip_us), ("tick_us", self._tick_us)):
@@ -514,6 +542,8 @@ class SimNode(Node):
             level, message = DiagnosticStatus.WARN, "missed, rejected or saturated commands"
         elif self._rejected_parameters.count:
             level, message = DiagnosticStatus.WARN, "refused parameter changes"
+        elif self.other_state_publishers:
+            level, message = DiagnosticStatus.WARN, "another node publishes joint_states"
         if level == DiagnosticStatus.OK and self.waiting_for is not None:
             message = f"waiting for {self.waiting_for}"
         elif level == DiagnosticStatus.OK and not self._running:
