@@ -20,7 +20,7 @@ import yaml
 from test_bag_helpers import (COOP_BAG, assert_one_line_error, ros_env, run_cli, spinning,
                               wait_for)
 from coop_bag.errors import BagError
-from coop_bag.metadata import DURATION_KEY, SWITCHES_KEY, run_custom_data
+from coop_bag.metadata import DURATION_KEY, LOSSES_KEY, SWITCHES_KEY, run_custom_data
 from coop_bag.player import Player, parse_remaps
 from coop_bag.recorder import Recorder
 from coop_bag.qos import qos_to_dict, recording_qos
@@ -195,7 +195,8 @@ def test_record_duration_and_switch_become_the_runs_custom_data(tmp_path):
     custom = yaml.safe_load((out / "metadata.yaml").read_text())[
         "rosbag2_bagfile_information"]["custom_data"]
     assert custom == {"coop.control_law": "joint_space", DURATION_KEY: "2.0",
-                      SWITCHES_KEY: '[[1.0, "object_space"]]'}
+                      SWITCHES_KEY: '[[1.0, "object_space"]]',
+                      LOSSES_KEY: "nothing checked (no per-step topic and no simulator diagnostics recorded)"}
 
 
 def test_the_python_api_takes_the_same_custom_data(tmp_path):

@@ -18,6 +18,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from test_bag_helpers import rosbags_read, spinning, wait_for
 from coop_bag.errors import BagError
+from coop_bag.metadata import LOSSES_KEY
 from coop_bag.recorder import Recorder
 from coop_bag.writer import BagWriter
 
@@ -119,7 +120,7 @@ def test_metadata_yaml_follows_rosbag2_jazzy_layout(recorded):
     info = yaml.safe_load((recorded / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["version"] == 9 and info["storage_identifier"] == "mcap"
     assert info["ros_distro"] == "jazzy"
-    assert info["custom_data"] == {"coop.control_law": "joint_space"}
+    assert info["custom_data"] == {"coop.control_law": "joint_space", LOSSES_KEY: "nothing missed (3 topics checked)"}
     assert info["relative_file_paths"] == ["run_0.mcap"]
     assert {"duration", "starting_time", "message_count", "topics_with_message_count",
             "compression_format", "compression_mode", "files"} <= set(info)

@@ -226,10 +226,14 @@ def _ros_init(ros_args: list[str]) -> None:
 def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
     import rclpy
 
+    from coop_model.parameters import load_parameter_file
+
+    from .losses import describe
     from .provenance import read_parameters_file
     from .recorder import Recorder
 
     parameters = None if args.params_file is None else read_parameters_file(args.params_file)
+    period = None if args.params_file is None else load_parameter_file(args.params_file).get("control_period")
     custom = {}
     for item in args.custom:
         if "=" not in item:
@@ -252,7 +256,7 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
                             use_sim_time=args.use_sim_time, compression=args.compression,
                             chunk_size=args.chunk_size, chunk_interval=args.chunk_interval,
                             queue_depth=args.queue_depth, exclude=args.exclude,
-                            parameters_yaml=parameters)
+                            parameters_yaml=parameters, control_period=period)
         deadline = None if args.stop_after is None else time.monotonic() + args.stop_after
         try:
             _spin_until(recorder, lambda: recorder.error is not None or
@@ -263,8 +267,9 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
             error = recorder.error
             counts = recorder.message_counts()
             silent = recorder.silent_topics()
+            losses = describe(recorder.losses)
             recorder.destroy_node()
-        print(f"recorded {sum(counts.values())} messages to {args.output}", file=sys.stderr)
+        print(f"recorded {sum(counts.values())} messages to {args.output}; {losses}", file=sys.stderr)
         for topic in silent:
             print(f"coop_bag record: warning: no message recorded on {topic} (selected with "
                   f"--topics): is it published, and spelled right?", file=sys.stderr)
@@ -371,6 +376,7 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
+    from .metadata import LOSSES_RECORD
     from .provenance import PARAMETERS_ATTACHMENT, SOFTWARE_RECORD
     from .reader import open_bag
 
@@ -389,6 +395,7 @@ def _info(args: argparse.Namespace) -> int:
         "compression": sorted({i.compression for i in bag.chunk_indexes}),
         "topics": {t: {"type": bag.topics[t], "count": c}
                    for t, c in sorted(bag.message_counts().items())},
+        "missed": bag.metadata_records.get(LOSSES_RECORD),
     }, indent=2))
     return 0
 

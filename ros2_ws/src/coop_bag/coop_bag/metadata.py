@@ -12,7 +12,8 @@ from .checks import SECONDS, SWITCH_TIME
 from .errors import BagError
 
 __all__ = ["TopicRecord", "build_metadata", "write_metadata", "read_metadata", "METADATA_FILE",
-           "LAW_KEY", "DURATION_KEY", "SWITCHES_KEY", "RECOVERED_KEY", "ROS_DISTRO",
+           "LAW_KEY", "DURATION_KEY", "SWITCHES_KEY", "RECOVERED_KEY", "LOSSES_KEY", "LOSSES_RECORD",
+           "ROS_DISTRO",
            "run_custom_data", "parse_run_data", "Switches"]
 
 METADATA_FILE = "metadata.yaml"
@@ -24,6 +25,10 @@ DURATION_KEY = "coop.duration"
 SWITCHES_KEY = "coop.switches"
 #: custom_data key set to ``"true"`` by ``coop_bag recover``: the run may be incomplete.
 RECOVERED_KEY = "coop.recovered"
+#: custom data key: one line saying what the recording missed (coop_bag.losses)
+LOSSES_KEY = "coop.lost_messages"
+#: MCAP metadata record written at close: per topic, what it missed
+LOSSES_RECORD = "coop_bag.losses"
 ROS_DISTRO = "jazzy"
 
 #: (simulated time [s], law switched to), ascending in time

@@ -12,6 +12,11 @@ writes them to a :class:`~coop_bag.writer.BagWriter` from a background thread.
   executor, so the publisher's source timestamp is not available here).
 - The callbacks only append to a queue; serialisation to chunks and compression run
   on the writer thread.  :meth:`Recorder.close` drains the queue and finishes the bag.
+- What it missed (:mod:`coop_bag.losses`: stamp gaps on the step grid, the count
+  against the simulator's ``steps``, the middleware's message-lost events) goes on
+  its ``diagnostics`` (status ``coop_recorder``, every second), into its log, into the
+  bag's custom data (``coop.lost_messages``, one line) and into the MCAP metadata
+  record ``coop_bag.losses`` (per topic), which ``coop_bag info`` shows.
 """
 from __future__ import annotations
 
@@ -21,22 +26,32 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+
+from coop_model import schema
+from coop_model.parameters import ParameterError
+from coop_ros.diagnostics import DiagnosticsMessage, Throttle, heartbeat
 
 from .checks import DISCOVERY_PERIOD, QUEUE_DEPTH
 from .errors import BagError
-from .metadata import LAW_KEY
+from .losses import LossCounter, describe, missed_count
+from .metadata import LAW_KEY, LOSSES_KEY, LOSSES_RECORD
 from .qos import qos_to_dict, recording_qos
 from .schemas import message_class
 from .topics import GRAPH_TOPICS, valid_topic
 from .writer import DEFAULT_CHUNK_SIZE, BagWriter
 
-__all__ = ["Recorder", "NODE_NAME"]
+__all__ = ["Recorder", "NODE_NAME", "SIMULATOR_STATUS"]
 
 NODE_NAME = "coop_recorder"
+#: the simulator's diagnostics status, whose ``steps`` the losses are checked against
+SIMULATOR_STATUS = "coop_sim"
 
 
 class Recorder(Node):
@@ -49,7 +64,8 @@ class Recorder(Node):
     (topic names, a selection that ``exclude`` empties, queue depth, discovery period,
     and what :class:`BagWriter` checks) raise BagError before any file or ROS entity
     exists; a parameter the node refuses (a ROS argument ``-p use_sim_time:=maybe``)
-    raises BagError and leaves no bag.
+    raises BagError and leaves no bag.  ``control_period`` (s) is the step grid of
+    the loss count (the shipped parameters' by default).
     """
 
     def __init__(self, output: str | Path, *, topics: Iterable[str] | None = None,
@@ -58,7 +74,8 @@ class Recorder(Node):
                  chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_interval: float = 1.0,
                  queue_depth: int = 5000, discovery_period: float = 0.25,
                  exclude: Iterable[str] = (), node_name: str = NODE_NAME,
-                 parameters_yaml: str | None = None, **node_kwargs: Any) -> None:
+                 parameters_yaml: str | None = None, control_period: float | None = None,
+                 **node_kwargs: Any) -> None:
         wanted = None if topics is None else {valid_topic(t, "topics") for t in topics}
         excluded = {valid_topic(t, "exclude") for t in exclude}
         if wanted is not None and not wanted - excluded:
@@ -66,6 +83,13 @@ class Recorder(Node):
                            f"nothing to record: select at least one topic that is not excluded")
         QUEUE_DEPTH.check("queue_depth", queue_depth)
         DISCOVERY_PERIOD.check("discovery_period", discovery_period)
+        if control_period is None:
+            control_period = schema.defaults("/**")["control_period"]
+        try:
+            schema.lookup("/**", "control_period").check(control_period, source="control_period")
+        except ParameterError as exc:
+            raise BagError(str(exc)) from None
+        self._losses = LossCounter(round(control_period * 1e9))
         custom = dict(custom_data or {})
         if law:
             custom[LAW_KEY] = law
@@ -94,6 +118,11 @@ class Recorder(Node):
         self._error: BagError | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._loss_report: dict[str, dict[str, int]] = {}      # the writer thread's, each second
+        self._loss_refresh = Throttle(1.0)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 100)
+        self._diagnostics = DiagnosticsMessage(node_name, "recording")
+        self._heartbeat = heartbeat(self, self._publish_diagnostics)
         for topic in GRAPH_TOPICS:
             if self._selected(topic.name):
                 self._subscribe(topic.name, topic.type_name, True, topic.transient_local)
@@ -132,8 +161,14 @@ class Recorder(Node):
         if old is not None:
             self.destroy_subscription(old)
         self._types[name] = type_name
+        losses = self._losses
+
+        def lost(info) -> None:
+            losses.dds_lost(name, info.total_count_change)
         try:
-            self._subs[name] = self.create_subscription(msg_type, name, callback, qos, raw=True)
+            self._subs[name] = self.create_subscription(
+                msg_type, name, callback, qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(message_lost=lost))
         except Exception as exc:  # noqa: BLE001 - e.g. a type clash in this process
             self.get_logger().warning(f"not recording {name} [{type_name}]: {exc}")
             return
@@ -184,6 +219,8 @@ class Recorder(Node):
             except IndexError:
                 if self._stop.is_set():
                     return
+                if self._loss_refresh.ready():
+                    self._loss_report = self._losses.report()
                 time.sleep(0.002)
                 with self._lock:
                     if self._error is None and not self.writer.closed:
@@ -199,6 +236,38 @@ class Recorder(Node):
                     self.writer.write(self._channel_for(name), data, log_time)
                 except BagError as exc:
                     self._fail(exc)
+                    continue
+            self._losses.message(name, data)
+            if name == "/diagnostics":
+                self._checkpoint(data)
+
+    def _checkpoint(self, data: bytes) -> None:
+        """The simulator's step count and stamp from its diagnostics (:mod:`coop_bag.losses`)."""
+        try:
+            message = deserialize_message(data, DiagnosticArray)
+        except Exception:  # noqa: BLE001 - a malformed message is recorded, not checked
+            return
+        for status in message.status:
+            if status.name == SIMULATOR_STATUS:
+                steps = next((kv.value for kv in status.values if kv.key == "steps"), None)
+                if steps is not None and steps.isdigit():
+                    stamp = message.header.stamp
+                    self._losses.checkpoint(stamp.sec * 1_000_000_000 + stamp.nanosec, int(steps))
+
+    def _publish_diagnostics(self) -> None:
+        report = self._loss_report
+        missed = {topic: missed_count(entry) for topic, entry in report.items()}
+        values = {"messages": str(sum(self.message_counts().values())), "pending": str(self.pending),
+                  "missed": str(sum(missed.values())), "lost_check": describe(report),
+                  **{f"missed{topic.replace('/', '_')}": str(count) for topic, count in missed.items()}}
+        if self._error is not None:
+            level, message = DiagnosticStatus.ERROR, f"recording stopped: {self._error}"
+        elif any(missed.values()):
+            level, message = DiagnosticStatus.WARN, describe(report)
+        else:
+            level, message = DiagnosticStatus.OK, f"recording to {self.writer.path}"
+        self._pub_diag.publish(self._diagnostics.fill(self.get_clock().now().to_msg(), level,
+                                                      message, values))
 
     def _fail(self, exc: BagError) -> None:
         self._error = exc
@@ -227,18 +296,32 @@ class Recorder(Node):
         counts = self.message_counts()
         return sorted(t for t in self._wanted - self._exclude if not counts.get(t))
 
+    @property
+    def losses(self) -> dict[str, dict[str, int]]:
+        """What the recording missed, per topic (:meth:`coop_bag.losses.LossCounter.report`;
+        final once closed)."""
+        return self._loss_report
+
     def close(self) -> dict[str, Any]:
-        """Stop subscribing, write what is queued, finish the bag; returns its metadata."""
+        """Stop subscribing, write what is queued, finish the bag with what it missed;
+        returns its metadata."""
         for sub in list(self._subs.values()):
             self.destroy_subscription(sub)
         self._subs.clear()
         self._discovery_timer.cancel()
+        self._heartbeat.cancel()
         self._stop.set()
         self._thread.join()
+        self._loss_report = report = self._losses.report()
+        line = describe(report)
         with self._lock:
+            if self._error is None and not self.writer.closed:
+                self.writer.custom_data[LOSSES_KEY] = line
+                self.writer.add_metadata(LOSSES_RECORD, {
+                    topic: " ".join(f"{k}={v}" for k, v in entry.items()) for topic, entry in report.items()})
             document = self.writer.close()
-        self.get_logger().info(f"bag {self.writer.path} closed: "
-                               f"{self.writer.message_count} messages")
+        log = self.get_logger().warning if self._losses.total() else self.get_logger().info
+        log(f"bag {self.writer.path} closed: {self.writer.message_count} messages; {line}")
         return document
 
     def destroy_node(self) -> None:

@@ -253,6 +253,10 @@ class BagWriter:
         """Topic -> type name of the registered topics."""
         return {name: t.type_name for name, t in self._topics.items()}
 
+    def add_metadata(self, name: str, record: dict[str, str]) -> None:
+        """An MCAP metadata record ``name`` (e.g. what a recording missed, at its end)."""
+        self._guard(lambda: self._writer.add_metadata(name, {str(k): str(v) for k, v in record.items()}))
+
     def topic_counts(self) -> dict[str, int]:
         """Messages written so far, per topic."""
         return {name: t.message_count for name, t in self._topics.items()}
