@@ -22,6 +22,9 @@ real-time factor of the stepping alone, medians over 3 interleaved rounds):
 - ``foxglove_speed_ratio_throttled``: the same with the bridge's ``max_rate`` at
   ``THROTTLED_RATE`` (the newest message per topic when due, a live view's rate), and
   its ``_spread``;
+- ``foxglove_speed_ratio_bridge_process``: the same with the bridge as its own process
+  (``foxglove_bridge``, as ``ros2 run coop_foxglove foxglove_bridge`` starts it), and its
+  ``_spread``;
 - ``foxglove_idle_ratio``: the bridge with no client, over the graph without one;
 - ``subscribed_speed_ratio``: the cheapest subscriber (depth 1, never read) on every topic,
   over the graph without one: what any subscriber costs the graph, because the
@@ -31,12 +34,14 @@ real-time factor of the stepping alone, medians over 3 interleaved rounds):
   bridge's own share;
 - ``foxglove_relayed_fraction``: ``joint_states`` messages the client received over
   those published;
-- ``rtf_stepping_plain``, ``_idle``, ``_sink``, ``_client``, ``_throttled``: the medians
-  behind them.
+- ``rtf_stepping_plain``, ``_idle``, ``_sink``, ``_client``, ``_throttled``,
+  ``_client_process``: the medians behind them.
 """
 from __future__ import annotations
 
 import json
+import signal
+import socket
 import statistics
 import subprocess
 import sys
@@ -98,13 +103,26 @@ def bare_roundtrip_us(count: int = 3000, warmup: int = 200) -> float:
     return statistics.median(gaps)
 
 
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
 def _stepping_rtf(variant: str) -> tuple[float, dict]:
     """One 2 s lock-step run in this process: ``plain``, ``idle`` (bridge, no client),
     ``sink`` (an unread depth-1 subscriber on every topic), ``client`` (bridge and a
-    client on every channel) or ``throttled`` (the same, ``max_rate`` THROTTLED_RATE);
-    simulated s per wall s from the first state to the last, and the client's message
-    counts per topic."""
+    client on every channel), ``throttled`` (the same, ``max_rate`` THROTTLED_RATE) or
+    ``client_process`` (the bridge as its own process, the ``foxglove_bridge``
+    executable, and a client); simulated s per wall s from the first state to the
+    last, and the client's message counts per topic."""
     made: list = []
+    bridge_process = None
+    if variant == "client_process":
+        port = _free_port()
+        bridge_process = subprocess.Popen([str(Path(sys.executable).with_name("foxglove_bridge")),
+                                           "--ros-args", "-p", f"port:={port}"],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def bridge(context):
         rate = {"max_rate": THROTTLED_RATE} if variant == "throttled" else {}
@@ -121,15 +139,22 @@ def _stepping_rtf(variant: str) -> tuple[float, dict]:
         return node
 
     extra = {"plain": [], "idle": [bridge], "client": [bridge], "throttled": [bridge],
-             "sink": [sink]}[variant]
+             "sink": [sink], "client_process": []}[variant]
     graph = InProcessGraph(law="object_space", duration=DURATION, extra_nodes=extra)
     client = None
     counts: dict = {}
     try:
         graph.spin_until(graph.discovered, 30.0, "discovery")
-        if variant in ("client", "throttled"):
+        if variant in ("client", "throttled", "client_process"):
+            url = made[0].url if made else f"ws://127.0.0.1:{port}"
+            deadline = time.monotonic() + 60
+            while made == [] and time.monotonic() < deadline:     # the bridge process listens
+                with socket.socket() as probe:
+                    if probe.connect_ex(("127.0.0.1", port)) == 0:
+                        break
+                time.sleep(0.1)
             client = subprocess.Popen([sys.executable, str(Path(__file__).with_name("foxglove_client.py")),
-                                       made[0].url], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                                       url], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             client.stdout.readline()
 
             def subscribed() -> bool:
@@ -155,12 +180,20 @@ def _stepping_rtf(variant: str) -> tuple[float, dict]:
         if client is not None and client.poll() is None:
             client.kill()
             client.wait()
+        if bridge_process is not None:
+            bridge_process.send_signal(signal.SIGINT)
+            try:
+                bridge_process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                bridge_process.kill()
+                bridge_process.wait()
         graph.close()
 
 
 def foxglove_figures(rounds: int = 3) -> dict:
     """The Foxglove figures of the module docstring."""
-    rtf: dict[str, list[float]] = {v: [] for v in ("plain", "idle", "sink", "client", "throttled")}
+    rtf: dict[str, list[float]] = {v: [] for v in ("plain", "idle", "sink", "client", "throttled",
+                                                   "client_process")}
     relayed = []
     for _ in range(rounds):
         for variant in rtf:
@@ -175,6 +208,8 @@ def foxglove_figures(rounds: int = 3) -> dict:
         return [round(min(ratios), 3), round(max(ratios), 3)]
     return {"foxglove_speed_ratio": round(median["client"] / median["plain"], 3),
             "foxglove_speed_ratio_spread": spread("client"),
+            "foxglove_speed_ratio_bridge_process": round(median["client_process"] / median["plain"], 3),
+            "foxglove_speed_ratio_bridge_process_spread": spread("client_process"),
             "foxglove_speed_ratio_throttled": round(median["throttled"] / median["plain"], 3),
             "foxglove_speed_ratio_throttled_spread": spread("throttled"),
             "foxglove_idle_ratio": round(median["idle"] / median["plain"], 3),

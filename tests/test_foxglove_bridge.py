@@ -472,7 +472,10 @@ def test_max_rate_relays_the_newest_message_at_most_that_often(throttled):
         stamps = [msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec for _, msg in relayed]
         assert stamps == sorted(set(stamps))
         for (log_time, msg), stamp in zip(relayed, stamps):
-            assert log_time == stamp                          # still on the simulated clock
+            # on the simulated clock: at its stamp, or for the pose (from the simulator's
+            # worker thread, coop_sim.deferred_streams) a few periods after it
+            lag = 0 if topic == "/joint_states" else 50_000_000
+            assert stamp <= log_time <= stamp + lag, (topic, log_time, stamp)
             assert stamp in originals                         # one the simulator published, intact
         assert all(b - a > 1_000_000 for a, b in zip(stamps, stamps[1:]))   # not every period
     assert len(client.messages(ids["/arm2/tip_wrench"])) <= most

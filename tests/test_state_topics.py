@@ -2,51 +2,89 @@
 write for the messages of the topic contract (docs/architecture.md, Topics), built here
 field by field with rclpy and serialized by it: equal byte for byte but for the
 padding (rclpy leaves it uninitialised).  Topics nobody subscribes to are not
-published, and the wrenches are not computed unless a wrench topic is subscribed."""
+published, and the wrenches are not computed unless a wrench topic is subscribed.
+The pose, the twist and the wrenches come from the worker thread
+(coop_sim.deferred_streams) after the state, but the tip wrenches the controller takes,
+which come before it.  Real publishers and subscriptions of one rclpy context."""
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
+import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
+from coop_bag.schemas import message_class
+from coop_bag.topics import GRAPH_TOPICS
 from coop_model import cdr
 from coop_model.cooperative import CooperativeModel, JOINT_NAMES
 from coop_model.parameters import CaseStudyParameters
 from coop_ros import topics
+from coop_ros.polled import PolledSubscription
 from coop_sim.simulator import ClosedChainSimulator
 from coop_sim.state_topics import FRAME, SUBSCRIBER_REFRESH, StateTopics
 
 OPTIONAL = [*topics.TIP_WRENCHES, topics.INTERNAL_WRENCH, topics.OBJECT_POSE, topics.OBJECT_TWIST,
             topics.SCENE_MARKERS]
+ALWAYS = [topics.JOINT_STATES, topics.CLOCK]
+TYPES = {t.name.lstrip("/"): message_class(t.type_name) for t in GRAPH_TOPICS}
+CONTROLLER = "state_topics_controller"
 
 
-class FakePublisher:
-    def __init__(self, node: "FakeNode", msg_type, topic: str) -> None:
-        self.node, self.msg_type, self.topic = node, msg_type, topic
+class Graph:
+    """A node with the state topics of ``model`` and subscriptions to them."""
 
-    def get_subscription_count(self) -> int:
-        return int(self.topic in self.node.subscribed)
+    def __init__(self, name: str, model: CooperativeModel) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context)
+        self.readers: dict[str, list[PolledSubscription]] = {}
+        self.topics = StateTopics(self.node, CONTROLLER, model)
 
-    def publish(self, msg) -> None:       # as rclpy's Publisher.publish
-        if isinstance(msg, self.msg_type):
-            msg = serialize_message(msg)
-        elif not isinstance(msg, bytes):
-            raise TypeError(f"expected {self.msg_type} or bytes, got {type(msg)}")
-        self.node.sent.append((self.topic, msg))
+    def subscribe(self, topic: str) -> None:
+        reader = PolledSubscription(self.node, TYPES[topic], topic, QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.RELIABLE), f"r{sum(map(len, self.readers.values()))}")
+        self.readers.setdefault(topic, []).append(reader)
+        deadline = time.monotonic() + 10
+        while self.node.count_subscribers(topic) < len(self.readers[topic]) and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def unsubscribe(self, topic: str) -> None:
+        for reader in self.readers.pop(topic):
+            reader.destroy()
+
+    def received(self) -> list[tuple[int, str, bytes]]:
+        """(reception ns, topic, bytes) of everything received, in reception order."""
+        got = [(info["received_timestamp"], topic, data) for topic, readers in self.readers.items()
+               for reader in readers[:1] for data, info in reader.take_all()]
+        for readers in self.readers.values():
+            for reader in readers[1:]:
+                reader.take_all()
+        return sorted(got)
+
+    def close(self) -> None:
+        self.topics.close()
+        for readers in self.readers.values():
+            for reader in readers:
+                reader.destroy()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
-class FakeNode:
-    def __init__(self, subscribed) -> None:
-        self.subscribed, self.sent = set(subscribed), []
-
-    def create_publisher(self, msg_type, topic, qos):
-        return FakePublisher(self, msg_type, topic)
+@pytest.fixture
+def graph(sim):
+    made = Graph("state_topics_test", sim.model)
+    yield made
+    made.close()
 
 
 @pytest.fixture
@@ -94,14 +132,20 @@ def _same_but_padding(ours: bytes, rclpy_bytes: bytes, encoder: cdr.StampedEncod
         a == b for i, (a, b) in enumerate(zip(ours, rclpy_bytes)) if i not in encoder.padding)
 
 
-def test_every_state_topic_is_what_rclpy_writes_for_the_contracts_message(sim):
-    node = FakeNode(OPTIONAL)
+def _sent(graph: Graph, sim, stamp_ns: int, clock_ns: int, step: int, markers: bool) -> list[tuple[str, bytes]]:
+    """Publish one state, let the worker send its part, and read what went out."""
+    graph.topics.publish(sim, stamp_ns, clock_ns, step, markers)
+    graph.topics.flush()
+    time.sleep(0.05)
+    return [(topic, data) for _, topic, data in graph.received()]
+
+
+def test_every_state_topic_is_what_rclpy_writes_for_the_contracts_message(graph, sim):
+    for topic in OPTIONAL + ALWAYS:
+        graph.subscribe(topic)
     stamp_ns, clock_ns = 1_234_000_000, 1_235_000_000
-    StateTopics(node).publish(sim, stamp_ns, clock_ns, 0, True)
-    sent = dict(node.sent)
-    assert [t for t, _ in node.sent] == [*topics.TIP_WRENCHES, topics.INTERNAL_WRENCH, topics.JOINT_STATES,
-                                         topics.OBJECT_POSE, topics.OBJECT_TWIST, topics.CLOCK,
-                                         topics.SCENE_MARKERS]
+    sent = dict(_sent(graph, sim, stamp_ns, clock_ns, 0, True))
+    assert set(sent) == set(OPTIONAL + ALWAYS)
     for topic, msg in _expected(sim, stamp_ns).items():
         expected = serialize_message(msg)
         encoder = cdr.StampedEncoder(7 if isinstance(msg, PoseStamped) else 6, FRAME)
@@ -117,24 +161,52 @@ def test_every_state_topic_is_what_rclpy_writes_for_the_contracts_message(sim):
     assert {m.header.stamp.nanosec for m in markers} == {234_000_000}
 
 
-def test_only_the_subscribed_topics_go_out(sim):
-    node = FakeNode([topics.OBJECT_POSE])
-    state_topics = StateTopics(node)
-    state_topics.publish(sim, 1_000_000, 1_000_000, 0, True)
-    assert [t for t, _ in node.sent] == [topics.JOINT_STATES, topics.OBJECT_POSE, topics.CLOCK]
+def test_only_the_subscribed_topics_go_out(graph, sim):
+    graph.subscribe(topics.OBJECT_POSE)
+    for topic in ALWAYS:
+        graph.subscribe(topic)
+    sent = _sent(graph, sim, 1_000_000, 1_000_000, 0, True)
+    assert sorted(t for t, _ in sent) == sorted([topics.JOINT_STATES, topics.OBJECT_POSE, topics.CLOCK])
     assert "outputs" not in vars(sim)          # no wrench topic subscribed: none computed
-    node.subscribed = {topics.TIP_WRENCHES[1]}
-    node.sent.clear()
-    state_topics.publish(sim, 2_000_000, 2_000_000, 1, False)     # counted again at step 50 only
-    assert [t for t, _ in node.sent] == [topics.JOINT_STATES, topics.OBJECT_POSE, topics.CLOCK]
-    node.sent.clear()
-    state_topics.publish(sim, 3_000_000, 3_000_000, SUBSCRIBER_REFRESH, False)
-    assert [t for t, _ in node.sent] == [topics.TIP_WRENCHES[1], topics.JOINT_STATES, topics.CLOCK]
-    assert deserialize_message(node.sent[0][1], WrenchStamped) == _wrench(3_000_000, sim.outputs.tip_wrenches[1])
+    graph.unsubscribe(topics.OBJECT_POSE)
+    graph.subscribe(topics.TIP_WRENCHES[1])
+    sent = _sent(graph, sim, 2_000_000, 2_000_000, 1, False)     # counted again at step 50 only
+    assert sorted(t for t, _ in sent) == sorted(ALWAYS)
+    sent = _sent(graph, sim, 3_000_000, 3_000_000, SUBSCRIBER_REFRESH, False)
+    assert sorted(t for t, _ in sent) == sorted([topics.TIP_WRENCHES[1], *ALWAYS])
+    wrench = next(data for t, data in sent if t == topics.TIP_WRENCHES[1])
+    assert deserialize_message(wrench, WrenchStamped) == _wrench(3_000_000, sim.outputs.tip_wrenches[1])
 
 
-def test_nothing_optional_goes_out_without_subscribers(sim):
-    node = FakeNode([])
-    StateTopics(node).publish(sim, 1_000_000, 1_000_000, 0, True)
-    assert [t for t, _ in node.sent] == [topics.JOINT_STATES, topics.CLOCK]
+def test_nothing_optional_goes_out_without_subscribers(graph, sim):
+    for topic in ALWAYS:
+        graph.subscribe(topic)
+    sent = _sent(graph, sim, 1_000_000, 1_000_000, 0, True)
+    assert sorted(t for t, _ in sent) == sorted(ALWAYS)
     assert "outputs" not in vars(sim)
+
+
+def test_the_tip_wrenches_the_controller_takes_arrive_before_the_state(graph, sim):
+    """A law that uses the tip wrenches reads them when the state comes: the ones the
+    controller subscribes to are published before it, on the stepping thread; the
+    others (here the internal wrench) follow from the worker."""
+    controller = Node(CONTROLLER, context=graph.context)      # as coop_control subscribes
+    tip = controller.create_subscription(WrenchStamped, topics.TIP_WRENCHES[0], lambda _: None,
+                                         topics.STREAM_QOS, raw=True)
+    try:
+        deadline = time.monotonic() + 10
+        while graph.node.count_subscribers(topics.TIP_WRENCHES[0]) < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        graph.subscribe(topics.INTERNAL_WRENCH)
+        graph.subscribe(topics.JOINT_STATES)
+        graph.topics.publish(sim, 5_000_000, 5_000_000, 0, False)
+        with tip.handle:
+            data, info = tip.handle.take_message(WrenchStamped, True)
+        assert deserialize_message(data, WrenchStamped) == _wrench(5_000_000, sim.outputs.tip_wrenches[0])
+        (state_received, topic, _), *deferred = graph.received()
+        assert topic == topics.JOINT_STATES and info["received_timestamp"] < state_received
+        graph.topics.flush()
+        time.sleep(0.05)
+        assert [t for _, t, _ in deferred + graph.received()] == [topics.INTERNAL_WRENCH]
+    finally:
+        controller.destroy_node()

@@ -148,8 +148,7 @@ class ControllerNode(Node):
         self._reliable = reliable
         self._wrench_subscriptions: list = []
         self._subscribe_wrenches(self.core.law)
-        self._error = Vector3Stamped()
-        self._error.header.frame_id = "world"
+        self._error = cdr.StampedEncoder(3, "world")      # r of (14), as CDR bytes
         self._clock_reported = False      # the reference's clock mismatch was reported
         self._heartbeat = heartbeat(self, lambda: self._publish_diagnostics(self._stamp()))
         self.get_logger().info(f"{self._mode} controller, law {self.core.law.name}")
@@ -326,10 +325,8 @@ class ControllerNode(Node):
             message.data = order.to_group(output.torque)
             publisher.publish(message)
         if output.object_space_error is not None and self._pub_error.get_subscription_count():
-            error = self._error
-            error.header.stamp = _time(stamp_ns)
-            error.vector.x, error.vector.y, error.vector.z = (float(v) for v in output.object_space_error)
-            self._pub_error.publish(error)
+            x, y, z = output.object_space_error.tolist()
+            self._pub_error.publish(self._error.pack(*divmod(stamp_ns, 1_000_000_000), x, y, z))
         self._compute_us.append((time.perf_counter() - started) * 1e6)
         if core.commands % DIAGNOSTICS_EVERY == 0:
             self._publish_diagnostics(_time(stamp_ns))

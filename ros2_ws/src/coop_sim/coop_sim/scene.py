@@ -13,13 +13,15 @@ import struct
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
+from numba import njit
 from visualization_msgs.msg import Marker, MarkerArray
 
 from coop_model.cooperative import CooperativeModel
+from coop_model.planar_arm import joint_positions
 
 from .simulator import SimOutputs, SimState
 
-__all__ = ["scene_markers", "SceneEncoder", "FORCE_SCALE"]
+__all__ = ["scene_markers", "SceneEncoder", "FORCE_SCALE", "scene_values", "write_scene"]
 
 #: Newtons per metre of arrow length.
 FORCE_SCALE = 0.01
@@ -39,19 +41,57 @@ def _marker(stamp: Time, marker_id: int, kind: int, rgb: tuple[float, float, flo
     return marker
 
 
-def _values(model: CooperativeModel, state: SimState, outputs: SimOutputs) -> list[float]:
+@njit(cache=True, nogil=True)
+def scene_values(arrays, q, object_pose, tip_wrenches):
     """The numbers of the scene that change with the state, in :func:`_message`'s order:
     each arm's base, joints and tip (x, y), the disk's (x, y, qz, qw), then each tip's
-    arrow (x, y of its start and its end)."""
-    values: list[float] = []
-    for arm, q in zip(model.arms, model.split(state.q)):
-        values.extend(arm.joint_positions(q).ravel().tolist())
-    x, y, phi = state.object_pose.tolist()
-    values += [x, y, math.sin(0.5 * phi), math.cos(0.5 * phi)]
-    for j, tip in enumerate(model.tip_poses(state.q)):
-        force = np.asarray(outputs.tip_wrenches[j][:2]) * FORCE_SCALE
-        values += [float(tip[0]), float(tip[1]), float(tip[0] + force[0]), float(tip[1] + force[1])]
-    return values
+    arrow (x, y of its start and its end); ``arrays``: the model's kernel arrays."""
+    n = arrays.lengths.shape[1]
+    out = np.empty(2 * 2 * (n + 1) + 4 + 2 * 4)
+    at = 0
+    tips = np.empty((2, 2))
+    for j in range(2):
+        points = joint_positions(arrays.bases[j], arrays.lengths[j], q[j * n:(j + 1) * n])
+        for k in range(n + 1):
+            out[at] = points[k, 0]
+            out[at + 1] = points[k, 1]
+            at += 2
+        tips[j, 0], tips[j, 1] = points[n, 0], points[n, 1]
+    phi = object_pose[2]
+    out[at], out[at + 1] = object_pose[0], object_pose[1]
+    out[at + 2], out[at + 3] = math.sin(0.5 * phi), math.cos(0.5 * phi)
+    at += 4
+    for j in range(2):
+        out[at], out[at + 1] = tips[j, 0], tips[j, 1]
+        out[at + 2] = tips[j, 0] + tip_wrenches[j, 0] * FORCE_SCALE
+        out[at + 3] = tips[j, 1] + tip_wrenches[j, 1] * FORCE_SCALE
+        at += 4
+    return out
+
+
+@njit(cache=True, nogil=True)
+def write_scene(out, at, offsets, stamp_offsets, values, sec, nanosec):
+    """Write ``values`` (:func:`scene_values`) and the stamp into the scene message
+    starting at ``out[at]`` (uint8), at the offsets :class:`SceneEncoder` found."""
+    word = np.empty(1, dtype=np.float64)
+    word_bytes = word.view(np.uint8)
+    for k in range(offsets.size):
+        word[0] = values[k]
+        for b in range(8):
+            out[at + offsets[k] + b] = word_bytes[b]
+    stamp = np.empty(2, dtype=np.uint32)
+    stamp[0], stamp[1] = sec, nanosec
+    stamp_bytes = stamp.view(np.uint8)
+    for offset in stamp_offsets:
+        for b in range(8):
+            out[at + offset + b] = stamp_bytes[b]
+
+
+def _values(model: CooperativeModel, state: SimState, outputs: SimOutputs) -> list[float]:
+    """:func:`scene_values` of a state, as floats."""
+    return scene_values(model.kernel_arrays(), np.asarray(state.q, dtype=float),
+                        np.asarray(state.object_pose, dtype=float),
+                        np.asarray(outputs.tip_wrenches, dtype=float)).tolist()
 
 
 def _message(model: CooperativeModel, stamp: Time, values: list[float]) -> MarkerArray:
@@ -109,28 +149,26 @@ class SceneEncoder:
         sentinels = [-(1.0 + k / 64.0) * 2.0 ** -900 for k in range(count)]
         template = serialize_message(_message(model, Time(sec=self._SENTINEL_STAMP[0],
                                                           nanosec=self._SENTINEL_STAMP[1]), sentinels))
-        self._template = bytes(template)
-        self._offsets = [self._find(struct.pack("<d", value), 1)[0] for value in sentinels]
-        self._stamps = self._find(struct.pack("<iI", *self._SENTINEL_STAMP), len(model.arms) * 2 + 1)
-        self._double = struct.Struct("<d")
-        self._stamp = struct.Struct("<iI")
+        #: the serialized scene with the sentinels
+        self.template = bytes(template)
+        #: where each number of :func:`scene_values` goes, and each marker's stamp
+        self.offsets = np.array([self._find(struct.pack("<d", value), 1)[0] for value in sentinels],
+                                dtype=np.int64)
+        self.stamp_offsets = np.array(self._find(struct.pack("<iI", *self._SENTINEL_STAMP),
+                                                 len(model.arms) * 2 + 1), dtype=np.int64)
 
     def _find(self, pattern: bytes, expected: int) -> list[int]:
-        offsets, at = [], self._template.find(pattern)
+        offsets, at = [], self.template.find(pattern)
         while at >= 0:
             offsets.append(at)
-            at = self._template.find(pattern, at + 1)
+            at = self.template.find(pattern, at + 1)
         if len(offsets) != expected:
             raise RuntimeError(f"scene template: {pattern.hex()} found {len(offsets)} times, not {expected}")
         return offsets
 
     def encode(self, state: SimState, outputs: SimOutputs, sec: int, nanosec: int) -> bytes:
         """The serialized :func:`scene_markers` message of ``state`` stamped (sec, nanosec)."""
-        out = bytearray(self._template)
-        pack_double = self._double.pack_into
-        for offset, value in zip(self._offsets, _values(self.model, state, outputs)):
-            pack_double(out, offset, value)
-        pack_stamp = self._stamp.pack_into
-        for offset in self._stamps:
-            pack_stamp(out, offset, sec, nanosec)
-        return bytes(out)
+        out = np.frombuffer(bytearray(self.template), dtype=np.uint8)
+        write_scene(out, 0, self.offsets, self.stamp_offsets,
+                    np.array(_values(self.model, state, outputs)), sec, nanosec)
+        return out.tobytes()

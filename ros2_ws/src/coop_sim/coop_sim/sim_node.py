@@ -77,6 +77,8 @@ __all__ = ["SimNode", "main"]
 
 #: exit status of a run with a duration that diverged
 DIVERGED_EXIT_CODE = 2
+#: the controller's node name (its mode, its endpoints, the tip wrenches it takes)
+CONTROLLER = "coop_controller"
 #: wall seconds between two looks for other publishers of joint_states
 OTHERS_CHECK_PERIOD = 1.0
 #: wall seconds between two "waiting for ..." log lines
@@ -133,7 +135,7 @@ class SimNode(Node):
         #: when the controller's endpoints were first seen (monotonic s; None: not there)
         self._controller_seen: float | None = None
 
-        self._topics = StateTopics(self)
+        self._topics = StateTopics(self, CONTROLLER, self._plant.simulator.model)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.STREAM_QOS)
         # raw CDR: a command is checked from its bytes before any message object is
         # built (rclpy's deserialisation costs far more); in real time read at the
@@ -148,7 +150,7 @@ class SimNode(Node):
         else:
             self._inbox = PolledSubscription(self, JointState, topics.EFFORT_COMMANDS,
                                              topics.command_qos(), "command_reader")
-        self._peer = PeerMode(self, "coop_sim", config.mode, "coop_controller",
+        self._peer = PeerMode(self, "coop_sim", config.mode, CONTROLLER,
                               lambda: self._publish_diagnostics(self._stamp()),
                               eager=lambda: self.waiting_for is not None)
         self._heartbeat = heartbeat(self, self._publish_idle_diagnostics)
@@ -296,6 +298,7 @@ class SimNode(Node):
         return self.get_clock().now().nanoseconds
 
     def destroy_node(self) -> None:
+        self._topics.close()
         if self._inbox is not None:
             self._inbox.destroy()
         super().destroy_node()
@@ -401,6 +404,7 @@ class SimNode(Node):
     def _end_finished(self) -> None:
         """The run reached ``duration``: one summary line, and with ``exit_on_finish``
         the process ends with status 0 once the last messages are out."""
+        self._topics.flush()
         self.get_logger().info(f"finished: {self._summary()}")
         if self._config.exit_on_finish:
             for publisher in (self._topics.joints, self._pub_diag):
@@ -420,6 +424,7 @@ class SimNode(Node):
     def interrupted(self) -> None:
         """Ctrl-C or SIGTERM (:func:`coop_ros.runtime.run_node`): a run that had started
         and not ended says how far it got, in the form of the finished line."""
+        self._topics.flush()
         if self._running and not self._plant.finished:
             self.get_logger().warning(f"interrupted at t = {self._plant.simulator.t:.3f} s of "
                                       f"{self._config.duration:g} s: {self._summary()}"
@@ -430,6 +435,7 @@ class SimNode(Node):
         """Report the end at the last good state (module docstring): one error line, the
         final diagnostics, and with a ``duration`` the exit status once they are out."""
         ending = self._config.duration > 0.0
+        self._topics.flush()
         self.get_logger().error(f"{self._plant.divergence}; simulation stopped"
                                 + (f", exiting with status {DIVERGED_EXIT_CODE}" if ending else ""))
         self._publish_diagnostics(self._stamp())

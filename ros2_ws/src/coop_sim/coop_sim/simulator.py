@@ -151,6 +151,11 @@ class ClosedChainSimulator:
         :meth:`_joint_torque` to match."""
         return closed_chain.rk4_step(self._arrays, self._x, tau, dt)
 
+    def wrench_inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(state vector, generalised joint force) of which :attr:`outputs` gives the
+        wrenches (for a compiled copy of it: :mod:`coop_sim.deferred_streams`); read-only."""
+        return self._x, self._joint_torque()
+
     def _joint_torque(self) -> np.ndarray:
         """The generalised joint force at the current state, of which :attr:`outputs`
         gives the constraint wrenches: the held torque."""

@@ -1,9 +1,10 @@
 """The simulator's per-state topics (encoding only, no behaviour): ``joint_states``,
 ``arm{1,2}/tip_wrench``, ``object/internal_wrench``, ``object/pose``,
-``object/twist``, ``clock`` and ``scene/markers`` (:mod:`coop_sim.scene`)."""
+``object/twist``, ``clock`` and ``scene/markers`` (:mod:`coop_sim.scene`); the
+optional ones from a worker thread (:mod:`coop_sim.deferred_streams`)."""
 from __future__ import annotations
 
-import math
+import numpy as np
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
@@ -12,10 +13,10 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from coop_model import cdr
-from coop_model.cooperative import JOINT_NAMES
+from coop_model.cooperative import JOINT_NAMES, CooperativeModel
 from coop_ros import topics
 
-from .scene import SceneEncoder
+from .deferred_streams import MARKERS, STREAMS, DeferredStreams
 from .simulator import ClosedChainSimulator
 
 __all__ = ["StateTopics", "SUBSCRIBER_REFRESH", "FRAME"]
@@ -29,11 +30,15 @@ FRAME = "world"
 class StateTopics:
     """The publishers of one state.  Everything but ``clock`` goes out as CDR bytes
     (filling and serializing an rclpy message costs more than publishing it):
-    ``joint_states``, the pose, the twist and the wrenches written by
-    :mod:`coop_model.cdr`, the markers by :class:`coop_sim.scene.SceneEncoder`;
-    ``clock``'s message is built once and refilled every step."""
+    ``joint_states`` written by :mod:`coop_model.cdr`, the pose, the twist, the
+    wrenches and the markers (:mod:`coop_sim.scene`) by
+    :class:`~coop_sim.deferred_streams.DeferredStreams` from its thread, but the tip
+    wrenches while ``controller`` (a node name) subscribes to them: those go out here,
+    before the state, as a law that uses them needs (:meth:`publish`).  ``clock``'s
+    message is built once and refilled every step.  :meth:`flush` sends what the
+    worker still holds; :meth:`close` stops it."""
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, controller: str, model: CooperativeModel) -> None:
         qos = topics.STREAM_QOS
         self._codec = cdr.JointStateCodec(JOINT_NAMES)
         self.joints = node.create_publisher(JointState, topics.JOINT_STATES, qos)
@@ -45,50 +50,65 @@ class StateTopics:
         self._markers = node.create_publisher(MarkerArray, topics.SCENE_MARKERS, qos)
         self._optional = (*self._tips, self._internal, self._pose, self._twist, self._markers)
         self._subscribed: set = set()
+        self._node, self._controller = node, controller
+        #: the tip wrench publishers the controller subscribes to (published here)
+        self._controller_tips: set = set()
+        self._deferred_publishers = (self._pose, self._twist, *self._tips, self._internal, self._markers)
+        # its kernels compiled now, not in the middle of the run that first needs them
+        self._deferred: DeferredStreams | None = DeferredStreams(self._deferred_publishers, model, FRAME)
+        self._wanted = self._with_markers = np.zeros(STREAMS, dtype=bool)
         self._msg_clock = Clock()
         # the 1 kHz geometry topics go out as CDR bytes written in one struct call each
-        self._pose_cdr = cdr.StampedEncoder(7, FRAME)
-        self._vector6_cdr = cdr.StampedEncoder(6, FRAME)      # TwistStamped, WrenchStamped
-        self._scene: SceneEncoder | None = None                # built with the first markers
+        self._vector6_cdr = cdr.StampedEncoder(6, FRAME)      # the controller's tip wrenches
 
     def publish(self, sim: ClosedChainSimulator, stamp_ns: int, clock_ns: int, step: int,
                 markers: bool) -> None:
-        """Publish state ``step`` stamped ``stamp_ns``: the wrist wrenches (before it,
-        for a law that uses them), ``joint_states`` (the controller's trigger) at once,
-        then the pose, twist, ``clock`` = ``clock_ns`` and, if ``markers``, the scene.
-        Topics nobody subscribes to are not published (the pose, the twist, each
-        wrench and the markers cost a few us each to encode and publish) and the
-        wrenches are not even computed (~20-40 us) when nobody takes them; subscribers are counted every
-        ``SUBSCRIBER_REFRESH`` steps (a new one gets its first message within as
-        many).  ``joint_states`` and ``clock`` always go out."""
+        """Publish state ``step`` stamped ``stamp_ns``: the tip wrenches the controller
+        takes (before it), ``joint_states`` (the controller's trigger) at once, the
+        pose, the twist, the other wrenches and, if ``markers``, the scene to the
+        worker, and ``clock`` = ``clock_ns``.  Topics nobody subscribes to are not published,
+        and the wrenches are not even computed when nobody takes them; subscribers
+        are counted every ``SUBSCRIBER_REFRESH`` steps (a new one gets its first
+        message within as many).  ``joint_states`` and ``clock`` always go out."""
         if step % SUBSCRIBER_REFRESH == 0:
-            self._subscribed = {p for p in self._optional if p.get_subscription_count()}
-        subscribed = self._subscribed
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+            self._refresh(sim)
         state = sim.state
-        if subscribed:
+        if self._controller_tips:
+            sec, nanosec = divmod(stamp_ns, 1_000_000_000)
             vector6 = self._vector6_cdr.pack
-            tip1, tip2 = self._tips
-            if tip1 in subscribed or tip2 in subscribed or self._internal in subscribed:
-                outputs = sim.outputs
-                for publisher, (fx, fy, mz) in zip(self._tips, outputs.tip_wrenches.tolist()):
-                    if publisher in subscribed:
-                        publisher.publish(vector6(sec, nanosec, fx, fy, 0.0, 0.0, 0.0, mz))
-                if self._internal in subscribed:
-                    fx, fy, mz = outputs.internal_wrench.tolist()
-                    self._internal.publish(vector6(sec, nanosec, fx, fy, 0.0, 0.0, 0.0, mz))
+            for publisher, (fx, fy, mz) in zip(self._tips, sim.outputs.tip_wrenches.tolist()):
+                if publisher in self._controller_tips:
+                    publisher.publish(vector6(sec, nanosec, fx, fy, 0.0, 0.0, 0.0, mz))
         self.joints.publish(self._codec.encode(stamp_ns, state.q, state.qd, sim.torque))
-        if subscribed:
-            if self._pose in subscribed:
-                x, y, phi = state.object_pose.tolist()
-                self._pose.publish(self._pose_cdr.pack(sec, nanosec, x, y, 0.0, 0.0, 0.0,
-                                                       math.sin(0.5 * phi), math.cos(0.5 * phi)))
-            if self._twist in subscribed:
-                vx, vy, omega = state.object_twist.tolist()
-                self._twist.publish(vector6(sec, nanosec, vx, vy, 0.0, 0.0, 0.0, omega))
+        wanted = self._with_markers if markers else self._wanted
+        if wanted.any():
+            x, tau = sim.wrench_inputs()
+            self._deferred.push(stamp_ns, x, tau, wanted)
         self._msg_clock.clock.sec, self._msg_clock.clock.nanosec = divmod(clock_ns, 1_000_000_000)
         self._clock.publish(self._msg_clock)
-        if markers and self._markers in subscribed:
-            if self._scene is None or self._scene.model is not sim.model:
-                self._scene = SceneEncoder(sim.model)
-            self._markers.publish(self._scene.encode(state, sim.outputs, sec, nanosec))
+
+    def _refresh(self, sim: ClosedChainSimulator) -> None:
+        """Count the optional topics' subscribers; which tip wrenches the controller takes."""
+        self._subscribed = {p for p in self._optional if p.get_subscription_count()}
+        self._controller_tips = {
+            p for p in self._tips if p in self._subscribed and any(
+                e.node_name == self._controller for e in self._node.get_subscriptions_info_by_topic(p.topic_name))}
+        deferred = self._deferred_publishers
+        wanted = [p in self._subscribed and p not in self._controller_tips for p in deferred]
+        if any(wanted) and (self._deferred is None or self._deferred.model is not sim.model):
+            self.close()
+            self._deferred = DeferredStreams(deferred, sim.model, FRAME)
+        self._with_markers = np.array(wanted, dtype=bool)       # a state that carries the scene
+        self._wanted = self._with_markers.copy()
+        self._wanted[MARKERS] = False
+
+    def flush(self) -> None:
+        """Send every deferred message of the states published so far."""
+        if self._deferred is not None:
+            self._deferred.flush()
+
+    def close(self) -> None:
+        """Send what is deferred and stop the worker (before the publishers go)."""
+        if self._deferred is not None:
+            self._deferred.close()
+            self._deferred = None
