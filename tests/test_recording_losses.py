@@ -5,6 +5,7 @@ with an independent reader (rosbags) against the simulator's own step count."""
 from __future__ import annotations
 
 import contextlib
+import re
 import signal
 import subprocess
 import sys
@@ -100,7 +101,17 @@ def test_a_real_time_recording_under_load_reports_exactly_what_it_missed(tmp_pat
     finally:
         stop_processes(processes.values())
     stamps, checkpoints = recorded(bag)
-    assert checkpoints[-1][1] == STATES - 1          # the simulator's own count: 2000 steps
+    # the simulator's own count, from its last line: 2000 steps, or where real time under
+    # this load lost the object (README: "Driving a ros2_control robot")
+    sim_log = (tmp_path / "sim.log").read_text(errors="replace")
+    if processes["sim"].returncode == 0:
+        assert "finished: 2.000 s simulated" in sim_log
+        steps = STATES - 1
+    else:
+        assert processes["sim"].returncode == 2, sim_log[-2000:]
+        diverged = re.search(r"integration diverged at t = ([0-9.]+) s", sim_log)
+        steps = round(float(diverged.group(1)) / 1e-3)
+    assert checkpoints[-1][1] == steps
     report = missed_record(bag)
     for topic in SIMULATOR_TOPICS & set(stamps):
         # the count the module docstring of coop_bag.losses defines, from the bag
