@@ -55,7 +55,7 @@ def test_a_lock_step_recording_that_missed_nothing_says_so():
     counter = LossCounter(PERIOD)
     run(counter, [k * PERIOD for k in range(2001)], set())
     report = counter.report()
-    assert report["/joint_states"] == {"grid_gaps": 0, "expected": 2000, "received": 2000, "missed": 0}
+    assert report["/joint_states"] == {"grid_gaps": 0, "expected": 2001, "received": 2001, "missed": 0}
     assert report["/clock"] == {"grid_gaps": 0}
     assert counter.total() == 0
     assert describe(report) == "nothing missed (3 topics checked)"
@@ -90,7 +90,7 @@ def test_a_recorder_that_joined_late_counts_from_its_first_state():
     counter = LossCounter(PERIOD)
     run(counter, [k * PERIOD for k in range(2001)], {1500}, first=437)
     entry = counter.report()["/joint_states"]
-    assert entry["expected"] == 2000 - 500 and entry["missed"] == 1 and entry["grid_gaps"] == 1
+    assert entry["expected"] == 2000 - 500 + 1 and entry["missed"] == 1 and entry["grid_gaps"] == 1
 
 
 def test_a_second_run_is_counted_as_its_own_segment():
@@ -98,7 +98,7 @@ def test_a_second_run_is_counted_as_its_own_segment():
     run(counter, [k * PERIOD for k in range(1001)], {10})
     run(counter, [k * PERIOD for k in range(1001)], {20, 21})
     entry = counter.report()["/joint_states"]
-    assert entry["expected"] == 2000 and entry["missed"] == 3
+    assert entry["expected"] == 2002 and entry["missed"] == 3
     assert entry["grid_gaps"] == 3          # stamps going back start the grid afresh
 
 
@@ -108,6 +108,17 @@ def test_middleware_losses_are_added_per_topic():
     counter.dds_lost("/joint_states", 3)
     assert counter.report() == {"/joint_states": {"dds_lost": 5}}
     assert describe(counter.report()) == "missed /joint_states 5"
+
+
+def test_a_topic_with_an_exact_count_is_judged_by_it_not_by_the_middleware():
+    """A recorder that joins a running graph gets message-lost events for what was
+    published before it joined: not missed by the recording."""
+    counter = LossCounter(PERIOD)
+    counter.dds_lost("/joint_states", 6)
+    run(counter, [k * PERIOD for k in range(2001)], set(), first=783)
+    entry = counter.report()["/joint_states"]
+    assert entry["dds_lost"] == 6 and entry["grid_gaps"] == 0 and entry["missed"] == 0
+    assert counter.total() == 0 and describe(counter.report()).startswith("nothing missed")
 
 
 def test_topics_that_are_not_per_step_are_not_counted():

@@ -9,7 +9,7 @@ import re
 import signal
 import subprocess
 import sys
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 from pathlib import Path
 
 from rosbags.highlevel import AnyReader
@@ -75,7 +75,7 @@ def test_a_lock_step_recording_under_load_holds_every_message_and_says_so(tmp_pa
         assert sorted(stamps[topic]) == [k * 1_000_000 for k in range(STATES)], topic
     for topic, entry in missed_record(tmp_path / "bag").items():
         assert entry.get("grid_gaps", 0) == entry.get("missed", 0) == 0, topic
-    assert missed_record(tmp_path / "bag")["/joint_states"]["expected"] == STATES - 1
+    assert missed_record(tmp_path / "bag")["/joint_states"]["expected"] == STATES
     # the recorder said so on diagnostics too, which it recorded itself
     with AnyReader([tmp_path / "bag"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         own = [(status.level, {kv.key: kv.value for kv in status.values})
@@ -119,10 +119,10 @@ def test_a_real_time_recording_under_load_reports_exactly_what_it_missed(tmp_pat
         start_stamp, start_steps = next((s, k) for s, k in checkpoints if s >= first)
         last_stamp, last_steps = checkpoints[-1]
         ordered = sorted(stamps[topic])
-        received = bisect_right(ordered, last_stamp) - bisect_right(ordered, start_stamp)
-        assert report[topic]["expected"] == last_steps - start_steps, topic
+        received = bisect_right(ordered, last_stamp) - bisect_left(ordered, start_stamp)
+        assert report[topic]["expected"] == last_steps - start_steps + 1, topic
         assert report[topic]["received"] == received, topic
-        assert report[topic]["missed"] == last_steps - start_steps - received, topic
+        assert report[topic]["missed"] == last_steps - start_steps + 1 - received, topic
         assert "grid_gaps" not in report[topic]                   # wall-clock stamps
     clock = sorted(stamps["/clock"])                               # simulated time: on the grid
     assert report["/clock"]["grid_gaps"] == (clock[-1] - clock[0]) // 1_000_000 + 1 - len(set(clock))

@@ -8,21 +8,23 @@ feeds it every message it writes).
   way (``on_grid`` false); stamps going back (a new run) start the count afresh.
 - **Against the simulator's own count.** The simulator's ``diagnostics`` carry the
   number of steps taken, ``steps``, stamped with the newest state's stamp: k steps at
-  stamp s means states 0..k, and no later one, are stamped <= s.  Between the first
-  and the last such checkpoint the recording must hold exactly as many states of each
-  topic the simulator publishes once per step (:data:`SIMULATOR_TOPICS`) as steps
-  were taken; the difference is what it missed, in either mode.  A topic is counted
+  stamp s means states 0..k, and no later one, are stamped <= s.  From the first
+  such checkpoint's state to the last one's, both included, the recording must hold
+  every state of each topic the simulator publishes once per step
+  (:data:`SIMULATOR_TOPICS`); the difference is what it missed, in either mode.  A topic is counted
   from the first checkpoint at or after its first message (the simulator starts an
   optional topic only once it sees a subscriber); a count that goes back (a new
   simulator run) closes one segment and opens the next.
-- **Middleware.** Message-lost events of the subscriptions (:meth:`LossCounter.dds_lost`).
+- **Middleware.** Message-lost events of the subscriptions (:meth:`LossCounter.dds_lost`);
+  they also count what was published before the recorder joined, so a topic with
+  either exact count above is judged by it.
 
 :meth:`LossCounter.report` gives the per-topic figures; :func:`describe` one line.
 """
 from __future__ import annotations
 
 from array import array
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, field
 
 from coop_model import cdr
@@ -52,7 +54,8 @@ class _Segment:
     stamps: dict[str, array] = field(default_factory=dict)          # 8 bytes a message
 
     def missed(self) -> dict[str, tuple[int, int]]:
-        """(expected, received) per topic between its first and the last checkpoint."""
+        """(expected, received) per topic: the states from its first checkpoint's to
+        the last checkpoint's, both included."""
         result = {}
         if not self.checkpoints:
             return result
@@ -63,8 +66,8 @@ class _Segment:
             if start is None or start[0] >= last_stamp:
                 continue
             ordered = sorted(stamps)
-            received = bisect_right(ordered, last_stamp) - bisect_right(ordered, start[0])
-            result[topic] = (last_steps - start[1], received)
+            received = bisect_right(ordered, last_stamp) - bisect_left(ordered, start[0])
+            result[topic] = (last_steps - start[1] + 1, received)
         return result
 
 
@@ -138,8 +141,12 @@ class LossCounter:
 
 
 def missed_count(entry: dict[str, int]) -> int:
-    """Messages a topic missed: the largest of its counts (each sees some losses)."""
-    return max(entry.get("grid_gaps", 0), entry.get("missed", 0), entry.get("dds_lost", 0))
+    """Messages a topic missed: its exact counts (grid gaps, against the simulator)
+    where it has them, else the middleware's (which also counts what was published
+    before the recorder joined)."""
+    if "grid_gaps" in entry or "missed" in entry:
+        return max(entry.get("grid_gaps", 0), entry.get("missed", 0))
+    return entry.get("dds_lost", 0)
 
 
 def describe(report: dict[str, dict[str, int]]) -> str:

@@ -230,7 +230,9 @@ class CommandGate:
             "size": lambda: f"expected {len(self.joint_names)} efforts, got {cdr.joint_state(data)[4].size}",
             "non_finite": lambda: f"efforts {cdr.joint_state(data)[4].tolist()}",
             "stale": lambda: f"stamp {stamp_ns} ns older than {oldest_ns} ns",
-            "future": lambda: f"stamp {stamp_ns} ns later than the state {newest_ns} ns",
+            "future": lambda: (f"stamp {stamp_ns} ns later than the state {newest_ns} ns" if newest_ns >= 0 else
+                               f"stamp {stamp_ns} ns, but this simulator has published no state yet "
+                               f"(another simulator's state answered?)"),
         }
         return CommandRejected(reason, details[reason])
 
