@@ -293,8 +293,10 @@ def test_ctrl_c_stops_the_command_with_130_and_the_rerun_resumes(tmp_path, study
     """A real SIGINT to a coop_study process (its own process group, as a terminal's
     Ctrl-C reaches the command and its workers) after two cases are journaled."""
     out = tmp_path / "out"
+    # cases long enough (1 s each) that the whole study outlasts the interrupt's arrival
+    # by far: with 0.3 s cases a warm machine finished all 24 before the SIGINT landed
     argv = [sys.executable, "-m", "coop_bringup.study_cli", "--out", str(out), "--study",
-            str(study_yaml), "--cases", "24", "--laws", "joint_space", "--duration", "0.3",
+            str(study_yaml), "--cases", "24", "--laws", "joint_space", "--duration", "1.0",
             "--jobs", "2", "--no-plots", "--no-progress"]
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                start_new_session=True)
@@ -313,7 +315,7 @@ def test_ctrl_c_stops_the_command_with_130_and_the_rerun_resumes(tmp_path, study
     done = len(list(out.glob("cases/*/*.json")))
     assert f"coop_study: interrupted: {done} of 24 cases done" in err and "Traceback" not in err
     assert 2 <= done < 24
-    resumed = run_study(_options(study_yaml, cases=24, laws=("joint_space",), jobs=1), out,
+    resumed = run_study(_options(study_yaml, cases=24, laws=("joint_space",), jobs=1, duration=1.0), out,
                         progress=False, plots=False)
     assert (resumed.computed, resumed.reused) == (24 - done, done)
 
