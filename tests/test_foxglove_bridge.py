@@ -492,8 +492,11 @@ def test_max_rate_leaves_the_diagnostics_whole(throttled):
                 for status in decode(m.payload, "diagnostic_msgs/msg/DiagnosticArray").status]
     assert len(probe.diagnostics["coop_sim"]) > 40       # every 10 ms: more than max_rate allows
     for name in ("coop_sim", "coop_controller"):
-        # throttled to 20 Hz they would be about a fifth; the last few may still be on the way
-        assert statuses.count(name) >= 0.8 * len(probe.diagnostics[name]), name
+        # throttled to 20 Hz the simulator's would be about a fifth; the first may have gone
+        # out before the bridge subscribed and the last may still be on the way (the
+        # controller sends only about 8 in the run)
+        assert statuses.count(name) >= min(0.8 * len(probe.diagnostics[name]),
+                                           len(probe.diagnostics[name]) - 2), name
     assert throttled["depths"]["/diagnostics"] > 1
 
 
