@@ -73,14 +73,20 @@ def expected_bytes(stamp: int, x: np.ndarray, outputs) -> list[bytes]:
             six.pack(sec, nanosec, ix, iy, 0.0, 0.0, 0.0, im)]
 
 
-def test_every_stream_is_the_synchronous_message_byte_for_byte_in_order(node):
-    rows, model = moving_simulator(300)
+def matched_streams(node) -> tuple[list, list]:
+    """A publisher and a subscription per stream, matched."""
     publishers = [node.create_publisher(t, n, topics.STREAM_QOS) for t, n in zip(TYPES, NAMES)]
     readers = [PolledSubscription(node, t, n, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE),
                                   f"r{i}") for i, (t, n) in enumerate(zip(TYPES, NAMES))]
     deadline = time.monotonic() + 10
     while any(p.get_subscription_count() < 1 for p in publishers) and time.monotonic() < deadline:
         time.sleep(0.02)
+    return publishers, readers
+
+
+def test_every_stream_is_the_synchronous_message_byte_for_byte_in_order(node):
+    rows, model = moving_simulator(300)
+    publishers, readers = matched_streams(node)
     streams = DeferredStreams(publishers, model, "world")
     try:
         wanted = np.ones(STREAMS, dtype=bool)
@@ -108,12 +114,7 @@ def test_every_stream_is_the_synchronous_message_byte_for_byte_in_order(node):
 
 def test_only_the_wanted_streams_go_out_and_a_full_ring_is_flushed(node):
     rows, model = moving_simulator(5)
-    publishers = [node.create_publisher(t, n, topics.STREAM_QOS) for t, n in zip(TYPES, NAMES)]
-    readers = [PolledSubscription(node, t, n, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE),
-                                  f"r{i}") for i, (t, n) in enumerate(zip(TYPES, NAMES))]
-    deadline = time.monotonic() + 10
-    while any(p.get_subscription_count() < 1 for p in publishers) and time.monotonic() < deadline:
-        time.sleep(0.02)
+    publishers, readers = matched_streams(node)
     streams = DeferredStreams(publishers, model, "world")
     stamp, x, tau, _, _ = rows[0]
     try:
