@@ -18,7 +18,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results.json"
-BENCHMARKS = ["physics", "closed_loop", "graph", "realtime", "analysis"]
+BENCHMARKS = ["physics", "closed_loop", "study", "graph", "realtime", "analysis"]
 
 
 def main(argv: list[str]) -> int:

@@ -73,7 +73,9 @@ def test_metrics_json_has_exactly_the_agreed_layout(analyzed):
         assert set(m["peak"]) == {"arm2_tip_force_norm"} and isinstance(m["samples"], int)
         assert set(m["verdict"]) == {"passed", "status", "failures", "reasons"}
         assert set(m["facts"]) == {"requested_duration", "simulated_s", "steady_object_error",
-                                   "missed_commands", "saturation_steps", "diverged", "finite"}
+                                   "missed_commands", "saturation_steps", "diverged", "finite",
+                                   "reference_clock"}
+        assert m["facts"]["reference_clock"] is None     # the IK followed /clock
         assert m["recovered"] is False and m["switches"] == []
         assert m["model"] == "default (the bag carries no parameters)"
         assert all(isinstance(note, str) for note in m["notes"])

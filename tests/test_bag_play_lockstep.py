@@ -114,6 +114,43 @@ def assert_bit_for_bit(commands: list[bytes], bag: Path) -> None:
     assert commands == recorded                                 # and every byte of each
 
 
+def with_late_reference(bag: Path, out: Path, delay_ns: int) -> Path:
+    """A copy of ``bag`` whose joint_reference the recorder took ``delay_ns`` late:
+    logged (and written) after the first states, as a recorder whose subscription
+    matched the IK's latched publisher late does."""
+    import yaml
+    source = open_bag(bag)
+    writer = BagWriter(out)
+    ids = {cid: writer.add_topic(c.topic, source.schemas[c.schema_id].name,
+                                 yaml.safe_load(c.metadata.get("offered_qos_profiles", "")) or [])
+           for cid, c in source.channels.items()}
+    reference = set(source.channel_ids(["/joint_reference"]))
+    late = []
+    for cid, log_time, _, data in source.raw_messages(None):
+        if cid in reference:
+            late.append((cid, log_time + delay_ns, bytes(data)))
+            continue
+        while late and late[0][1] <= log_time:
+            writer.write(ids[late[0][0]], late[0][2], late[0][1])
+            late.pop(0)
+        writer.write(ids[cid], bytes(data), log_time)
+    writer.close()
+    return out
+
+
+def test_a_reference_the_recorder_took_late_still_goes_out_before_the_first_state(bags, tmp_path):
+    """The first message of each latched topic goes out before the first state: the
+    recorded run's controller held its reference before the simulator stepped, so a
+    reference logged two periods late (the history DDS delivers once a late
+    subscription matches) must not leave the fresh controller without one."""
+    late = with_late_reference(bags["object_space"], tmp_path / "late", 2_000_000)
+    logged = [t for _, t, _, _ in open_bag(late).raw_messages(["/joint_reference"])]
+    assert logged == [2_000_000]
+    commands, player, _ = replay_into_a_fresh_controller(late, "object_space", lock_step=True)
+    assert player.failure is None and player.answered == STATES
+    assert_bit_for_bit(commands, bags["object_space"])
+
+
 @pytest.mark.parametrize("law", LAWS)
 def test_lock_step_replay_reproduces_every_recorded_command_bit_for_bit(bags, law):
     commands, player, _ = replay_into_a_fresh_controller(bags[law], law, lock_step=True)

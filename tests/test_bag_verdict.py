@@ -39,6 +39,9 @@ RUNS = {
     "unasked": SyntheticRun(law="joint_space", **{**CLEAN, "custom_data": ()}),
     "bad_diagnostics": SyntheticRun(law="joint_space", diagnostics=(("missed_commands", "lots"),),
                                     **CLEAN),
+    "off_clock": SyntheticRun(law="object_space", controller_diagnostics=(
+        ("reference_clock", "joint_reference covers t = 1797895277.499 s to 1797895279.499 s but "
+                            "the joint states are stamped t = 0.000 s"),), **CLEAN),
     "switched": SyntheticRun(law="joint_space", duration=1.0, motion=0.2, settle=1.0,
                              custom_data=((DURATION_KEY, "1.0"),
                                           (SWITCHES_KEY, '[[0.5, "object_space"]]'))),
@@ -91,6 +94,16 @@ def test_a_diverged_run_fails_as_diverged_and_non_finite(bags, tmp_path):
     assert entry["facts"]["diverged"] is True and entry["facts"]["finite"] is False
     assert entry["verdict"]["failures"] == ["diverged", "non-finite"]
     assert "diverged at t = 0.500 s" in entry["verdict"]["reasons"][0]
+
+
+def test_a_run_whose_controller_reported_an_off_clock_reference_fails_whatever_its_error(bags, tmp_path):
+    """A wall-clock reference on a simulated-time graph: the arms held its first point,
+    the object never moved, and its error against that point is tiny.  The
+    controller's report on diagnostics fails the run."""
+    entry = _only(_judge(bags, tmp_path, "off_clock"))
+    assert entry["verdict"]["failures"] == ["off-clock reference"]
+    assert "covers t = 1797895277.499 s" in entry["verdict"]["reasons"][0]
+    assert entry["facts"]["reference_clock"].startswith("joint_reference covers")
 
 
 def test_a_saturated_run_fails_unless_the_threshold_allows_it(bags, tmp_path):

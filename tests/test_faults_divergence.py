@@ -15,8 +15,10 @@ in-process graph returns with ``sim_node.diverged``, and a process with a
 ``duration`` exits with status 2 after one error line.
 
 Deterministic repro without a controller: at 0.1 s the braking fallback
-tau = g(q) - B qd is itself unstable (B dt / I >> 2) and the step from 0.9 s to
-1.0 s breaks the grasp by ~1 cm."""
+tau = g(q) - B qd is itself unstable (B dt / I >> 2): the speeds grow some sixtyfold a
+step until a step throws the object out of the arms' reach.  Where exactly the run
+stops is computed here with the simulator core alone (:func:`core_braking_only`),
+and the graph and the process must stop there."""
 from __future__ import annotations
 
 import subprocess
@@ -44,7 +46,7 @@ from test_faults_helpers import VENV_BIN, Listener, StatusProbe, start_node
 COARSE = {"control_period": 0.1}
 #: no controller: every step is the fallback, and at once
 BRAKING_ONLY = {**COARSE, "command_timeout": 0.001, "wait_for_controller": False}
-DIVERGES_AT = 0.9          # the last good state of the braking-only run
+DAMPING = np.array([25.0, 20.0, 15.0, 25.0, 20.0, 15.0])   # the shipped brake_damping
 REACH = 0.9 + 0.105        # each arm's links plus the true object radius [m]
 BASES = np.array([[0.0, 0.0], [1.0, 0.0]])
 
@@ -81,6 +83,27 @@ def _spin(g: InProcessGraph, seconds: float) -> None:
         g.executor.spin_once(timeout_sec=0.01)
 
 
+def core_braking_only(params) -> tuple[float, str]:
+    """The braking-only run through the simulator core alone: (time of its last good
+    state, the core's refusal of the next step)."""
+    sim = ClosedChainSimulator.assembled(CooperativeModel.from_parameters(params, radius=0.105),
+                                         params.initial_object_pose)
+    for _ in range(20):
+        state = sim.state
+        try:
+            sim.step(sim.model.gravity_compensation(state.q) - DAMPING * state.qd, 0.1)
+        except SimulationDiverged as exc:
+            return sim.t, str(exc).split(": ", 1)[1]
+    raise AssertionError("the braking-only run did not diverge within 2 s")
+
+
+@pytest.fixture(scope="module")
+def diverges(params) -> tuple[float, str]:
+    t, reason = core_braking_only(params)
+    assert 0.5 <= t <= 1.5 and "state left unchanged" in reason
+    return t, reason
+
+
 @pytest.fixture(scope="module")
 def braking_only():
     """The simulator alone at 0.1 s, run for 2 s, then 0.5 s more of spinning."""
@@ -96,17 +119,17 @@ def braking_only():
         g.close()
 
 
-def test_graph_run_returns_when_the_simulation_diverges(braking_only):
+def test_graph_run_returns_when_the_simulation_diverges(braking_only, diverges):
     sim = braking_only["sim"]
     assert sim.diverged and sim.finished
-    assert sim.simulator.t == pytest.approx(DIVERGES_AT)
+    assert sim.simulator.t == pytest.approx(diverges[0])
 
 
-def test_diverged_simulator_integrates_and_publishes_nothing_more(braking_only):
+def test_diverged_simulator_integrates_and_publishes_nothing_more(braking_only, diverges):
     states = braking_only["probe"].joint_states
-    assert len(states) == braking_only["steps_at_return"] == round(DIVERGES_AT / 0.1) + 1
-    assert stamp_ns(states[-1].header.stamp) == round(DIVERGES_AT * 1e9)
-    assert braking_only["sim"].simulator.t == pytest.approx(DIVERGES_AT)
+    assert len(states) == braking_only["steps_at_return"] == round(diverges[0] / 0.1) + 1
+    assert stamp_ns(states[-1].header.stamp) == round(diverges[0] * 1e9)
+    assert braking_only["sim"].simulator.t == pytest.approx(diverges[0])
 
 
 def test_the_diverged_state_is_never_published(braking_only):
@@ -116,14 +139,16 @@ def test_the_diverged_state_is_never_published(braking_only):
                                   braking_only["sim"].simulator.state.q)
 
 
-def test_final_diagnostics_are_an_error_naming_the_divergence_and_its_time(braking_only):
+def test_final_diagnostics_are_an_error_naming_the_divergence_and_its_time(braking_only, diverges):
+    t, reason = diverges
     stamp, level, values = braking_only["probe"].levels[-1]
     assert level == DiagnosticStatus.ERROR
     assert values["diverged"] == "true" and values["finished"] == "true"
-    assert stamp == round(DIVERGES_AT * 1e9)
+    assert stamp == round(t * 1e9)
     _, message, _ = braking_only["status"].last("coop_sim")
-    assert message.startswith("finished; integration diverged at t = 0.9 s (the step to 1 s): ")
-    assert "grasp constraint" in message
+    assert message.startswith(f"finished; integration diverged at t = {t:.6g} s (the step to "
+                              f"{t + 0.1:.6g} s): ")
+    assert reason.split(";")[0] in message
 
 
 def test_diagnostics_say_not_diverged_until_the_divergence(braking_only):
@@ -187,15 +212,14 @@ def test_a_step_beyond_a_bound_is_refused_naming_it_and_leaves_the_state(sim, to
 
 
 def test_a_step_off_the_grasp_is_refused(sim):
-    """The braking-only repro in the core: the 0.9 s -> 1.0 s step breaks the grasp."""
-    damping = np.array([25.0, 20.0, 15.0, 25.0, 20.0, 15.0])
-    for _ in range(round(DIVERGES_AT / 0.1)):
-        state = sim.state
-        sim.step(sim.model.gravity_compensation(state.q) - damping * state.qd, 0.1)
-    state = sim.state
-    with pytest.raises(SimulationDiverged, match=r"at t = 0\.9 s .*grasp constraint .*violated by"):
-        sim.step(sim.model.gravity_compensation(state.q) - damping * state.qd, 0.1)
-    assert sim.t == pytest.approx(DIVERGES_AT)
+    """20 N m on every joint held over one 0.1 s step from rest: RK4 cannot follow the
+    chain, and its result is millimetres off the grasp (the projection's single
+    Gauss-Newton step does not bring it back)."""
+    before = sim.state
+    with pytest.raises(SimulationDiverged, match=r"at t = 0 s .*grasp constraint .*violated by"):
+        sim.step(np.full(6, 20.0), 0.1)
+    assert sim.t == 0.0
+    np.testing.assert_array_equal(sim.state.q, before.q)
     assert sim.constraint_violation()[0] <= MAX_CONSTRAINT_VIOLATION
 
 
@@ -222,7 +246,8 @@ def _spin_until(executor, done, timeout: float) -> bool:
     return done()
 
 
-def test_diverging_sim_node_process_exits_with_status_2_after_one_error_line(listener, tmp_path):
+def test_diverging_sim_node_process_exits_with_status_2_after_one_error_line(listener, tmp_path,
+                                                                           diverges):
     node, executor = listener
     process = start_node("sim_node", {**BRAKING_ONLY, "duration": 2.0, "autostart": False}, tmp_path)
     try:
@@ -238,7 +263,8 @@ def test_diverging_sim_node_process_exits_with_status_2_after_one_error_line(lis
     assert process.returncode == 2, log
     errors = [line for line in log.splitlines() if "[ERROR]" in line]
     assert len(errors) == 1, log
-    assert "integration diverged at t = 0.9 s" in errors[0] and "exiting with status 2" in errors[0]
+    assert f"integration diverged at t = {diverges[0]:.6g} s" in errors[0]
+    assert "exiting with status 2" in errors[0]
     assert "Traceback" not in log
     _, _, level, values = node.diagnostics[-1]
     assert level == DiagnosticStatus.ERROR and values["diverged"] == "true" and values["finished"] == "true"

@@ -138,3 +138,48 @@ def test_assembly_starts_at_rest_on_the_true_grasp_points(model):
     np.testing.assert_allclose(model.tip_poses(sim.state.q)[:, :2], [[0.395, 0.5], [0.605, 0.5]], atol=1e-12)
     assert np.all(sim.state.qd == 0.0)
     assert sim.state.q[1] < 0 < sim.state.q[4]
+
+
+def _dense_saddle_point(model, x, tau):
+    """(a, lambda) of the 15 x 15 system of docs/theory.md §4 assembled here from the
+    model's per-arm M, c, g, tip Jacobian and Jdot qd and solved with LAPACK."""
+    n = model.arm_dof
+    nq = 2 * n + 3
+    q, v = x[:nq], x[nq:]
+    phi, omega = q[2 * n + 2], v[2 * n + 2]
+    mbar, force = np.zeros((nq, nq)), np.zeros(nq)
+    a_mat, b = np.zeros((6, nq)), np.zeros(6)
+    for j, arm in enumerate(model.arms):
+        s = slice(j * n, (j + 1) * n)
+        mbar[s, s] = arm.mass_matrix(q[s])
+        force[s] = tau[s] - arm.coriolis(q[s], v[s]) - arm.gravity_torque(q[s])
+        c, sn = np.cos(phi), np.sin(phi)
+        rd = np.array([[c, -sn], [sn, c]]) @ model.grasp_points[j]
+        a_mat[3 * j:3 * j + 3, s] = arm.jacobian(q[s])
+        a_mat[3 * j:3 * j + 3, 2 * n:] = -np.array([[1, 0, -rd[1]], [0, 1, rd[0]], [0, 0, 1]])
+        b[3 * j:3 * j + 3] = -arm.jdot_qd(q[s], v[s]) - omega ** 2 * np.array([rd[0], rd[1], 0.0])
+    mbar[2 * n:, 2 * n:] = model.object_inertia_matrix
+    force[2 * n:] = -model.object_gravity()
+    kkt = np.block([[mbar, a_mat.T], [a_mat, np.zeros((6, 6))]])
+    sol = np.linalg.solve(kkt, np.concatenate([force, b]))
+    return sol[:nq], sol[nq:].reshape(2, 3)
+
+
+def test_the_block_solution_is_the_dense_saddle_point_solution(model):
+    """closed_chain.derivative solves the saddle-point system by blocks (Cholesky of
+    M_j and of S = A Mbar^-1 A^T); on random states and torques it gives the
+    accelerations and constraint wrenches of the dense system solved by LAPACK."""
+    from coop_sim import closed_chain
+    arrays = model.kernel_arrays()
+    x0 = _assembled(model)._x
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        x = x0.copy()
+        x[:9] += rng.normal(0.0, 0.05, 9)
+        x[9:] = rng.normal(0.0, 3.0, 9)
+        tau = rng.normal(0.0, 20.0, 6)
+        xdot, lam = closed_chain.derivative(arrays, x, tau)
+        accel, lam_dense = _dense_saddle_point(model, x, tau)
+        assert np.array_equal(xdot[:9], x[9:])
+        np.testing.assert_allclose(xdot[9:], accel, rtol=0, atol=1e-9 * np.max(np.abs(accel)))
+        np.testing.assert_allclose(lam, lam_dense, rtol=0, atol=1e-9 * np.max(np.abs(lam_dense)))

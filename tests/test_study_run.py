@@ -182,8 +182,11 @@ def test_force_recomputes_every_case_and_lhs_draws_its_own_cases(study_yaml, tmp
     forced = run_study(_options(study_yaml, laws=("joint_space",), cases=4, jobs=1), out,
                        progress=False, plots=False, force=True)
     assert forced.computed == 4 and forced.rows == sobol.rows
-    lhs = run_study(_options(study_yaml, laws=("joint_space",), cases=4, jobs=1, sampler="lhs"),
-                    out, progress=False, plots=False)
+    lhs_options = _options(study_yaml, laws=("joint_space",), cases=4, jobs=1, sampler="lhs")
+    with pytest.raises(StudyError, match="holds the results of another study"):
+        run_study(lhs_options, out, progress=False, plots=False)
+    assert json.loads((out / "summary.json").read_text())["key"] == sobol.key   # left as it was
+    lhs = run_study(lhs_options, out, progress=False, plots=False, force=True)
     assert lhs.computed == 4 and lhs.key != sobol.key
     radii = sorted(r["plant.object.radius"] for r in lhs.rows)     # one per stratum
     assert [math.floor((r - 0.095) / 0.015 * 4) for r in radii] == [0, 1, 2, 3]

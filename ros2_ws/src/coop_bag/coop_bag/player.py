@@ -17,7 +17,13 @@ that state's, before it publishes what follows; so a slow or loaded consumer mis
 nothing.  ``/clock`` carries the log time of what goes out (published whenever it
 advances).  The player starts once ``start_delay`` has passed and a consumer is there
 (a subscriber on ``joint_states`` and a publisher on the answer topic; it logs what it
-waits for every 5 s).  An answer that does not come within ``answer_timeout`` wall
+waits for every 5 s).  The first message of each latched (transient-local) topic, the
+``joint_reference`` among them, goes out before the first state, whenever it was
+logged: in a lock-step run the simulator steps only once its controller holds the
+reference, but a recorder may take a latched message a period or two late (the
+history that DDS delivers once the recorder's subscription matches), and a consumer
+replayed the states first would wait for it forever.  An answer that does not come
+within ``answer_timeout`` wall
 seconds ends the replay: ``failure`` names the state.  No busy wait: an answer
 publishes what follows from its callback, and a watchdog timer (at most every 50 ms)
 checks the timeout.
@@ -80,6 +86,23 @@ class _Publication:
     data: bytes
     #: lock-step: the header stamp [ns] of a joint_states message (None for the others)
     state: int | None = None
+
+
+def _latched_first(queue: list[_Publication], latched: set) -> list[_Publication]:
+    """Lock-step: the first message of each latched topic (``latched``: its publishers)
+    moved before the first state, stamped with its log time (module docstring)."""
+    first = next((i for i, p in enumerate(queue) if p.state is not None), None)
+    if first is None:
+        return queue
+    seen = {p.publisher for p in queue[:first] if p.publisher in latched}
+    head, tail = list(queue[:first]), []
+    for p in queue[first:]:
+        if p.publisher in latched and p.publisher not in seen:
+            seen.add(p.publisher)
+            head.append(_Publication(queue[first].log_time, p.publisher, p.data))
+        else:
+            tail.append(p)
+    return head + tail
 
 
 class Player(Node):
@@ -168,6 +191,9 @@ class Player(Node):
             if qos_of[cid].durability == DurabilityPolicy.TRANSIENT_LOCAL:
                 latched[cid] = _Publication(self.start_time, p.publisher, p.data)
         self._queue = list(latched.values()) + [p for p in self._queue if p.log_time >= self.start_time]
+        if lock_step:
+            self._queue = _latched_first(self._queue, {publishers[c] for c, q in qos_of.items()
+                                                      if q.durability == DurabilityPolicy.TRANSIENT_LOCAL})
         self._next = 0
         self.published: dict[str, int] = {}
         self._wall_start: float | None = None

@@ -55,6 +55,7 @@ class SyntheticRun:
     t0_ns: int = 0
     nan_after: float | None = None
     diagnostics: tuple[tuple[str, str], ...] = ()
+    controller_diagnostics: tuple[tuple[str, str], ...] = ()
     custom_data: tuple[tuple[str, str], ...] = ()
 
 
@@ -178,7 +179,7 @@ def write_synthetic_bag(path: str | Path, run: SyntheticRun = SyntheticRun(), *,
         bag.write(cid, trim(cid, types[cdr_of[cid]], serialize_message(msg)), ns)
 
     statuses = {"coop_sim": {"missed_commands": "0", "saturation_steps": "0", **dict(run.diagnostics)},
-                "coop_controller": {"loop_ms": "1.0"}}
+                "coop_controller": {"loop_ms": "1.0", **dict(run.controller_diagnostics)}}
     t0 = series.t0_ns
     times = t0 + np.round(series.pose_time * 1e9).astype(np.int64)
     traj = JointTrajectory()

@@ -36,6 +36,7 @@ __all__ = ["StateScan", "scan_states", "run_facts", "verdict_entry", "verdict_of
 
 #: the simulator's status name on /diagnostics
 SIM_STATUS = "coop_sim"
+CONTROLLER_STATUS = "coop_controller"
 _WRENCHES = ("/arm1/tip_wrench", "/arm2/tip_wrench", "/object/internal_wrench")
 _TOPICS = ("/joint_states", "/object/pose", "/diagnostics") + _WRENCHES
 _TYPES = {t.name: t.type_name for t in GRAPH_TOPICS}
@@ -50,6 +51,9 @@ class StateScan:
     last_pose_ns: int | None
     finite: bool
     status: dict[str, str] | None
+    #: the controller's report that its reference is on another clock than the states
+    #: (its diagnostics' ``reference_clock``), or None
+    reference_clock: str | None = None
 
 
 def _channels(bag: BagFile) -> dict[int, str]:
@@ -65,16 +69,14 @@ def _channels(bag: BagFile) -> dict[int, str]:
     return ids
 
 
-def _sim_status(data: bytes, source: object) -> dict[str, str] | None:
+def _statuses(data: bytes, source: object) -> dict[str, dict[str, str]]:
+    """{status name: its values} of one /diagnostics message."""
     from rclpy.serialization import deserialize_message
     try:
         message = deserialize_message(data, message_class(_TYPES["/diagnostics"]))
     except Exception as exc:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
         raise BagError(f"{source}: malformed CDR message on /diagnostics ({exc})") from None
-    for status in message.status:
-        if status.name == SIM_STATUS:
-            return {kv.key: kv.value for kv in status.values}
-    return None
+    return {status.name: {kv.key: kv.value for kv in status.values} for status in message.status}
 
 
 def scan_states(bag: BagFile) -> StateScan:
@@ -85,6 +87,7 @@ def scan_states(bag: BagFile) -> StateScan:
     finite = True
     status: dict[str, str] | None = None
     status_time = -1
+    reference_clock = None
     try:
         for cid, log_time, _pub, data in bag.raw_messages(_TOPICS):
             topic = ids[cid]
@@ -98,14 +101,18 @@ def scan_states(bag: BagFile) -> StateScan:
                 finite = finite and bool(np.isfinite(values).all())
                 last_pose = stamp if last_pose is None else max(last_pose, stamp)
             elif topic == "/diagnostics":
-                found = _sim_status(data, source)
+                statuses = _statuses(data, source)
+                found = statuses.get(SIM_STATUS)
                 if found is not None and log_time >= status_time:
                     status, status_time = found, log_time
+                clock = statuses.get(CONTROLLER_STATUS, {}).get("reference_clock", "agrees")
+                if reference_clock is None and clock != "agrees":
+                    reference_clock = clock
             else:
                 finite = finite and bool(np.isfinite(cdr.wrench_stamped(data)[1]).all())
     except (IndexError, ValueError, UnicodeDecodeError, struct.error) as exc:
         raise BagError(f"{source}: malformed CDR message ({exc})") from None
-    return StateScan(last_state, last_pose, finite, status)
+    return StateScan(last_state, last_pose, finite, status, reference_clock)
 
 
 def _count(status: dict[str, str], key: str, source: object, notes: list[str]) -> int:
@@ -152,7 +159,8 @@ def run_facts(bag: BagFile, info: RunInfo, steady_object_error: Sequence[float] 
     if info.recovered:
         notes.append(f"recovered bag ({RECOVERED_KEY}): the run may be incomplete")
     error = None if steady_object_error is None else [float(v) for v in steady_object_error]
-    return RunFacts(requested, simulated, error, missed, saturation, diverged, scan.finite), notes
+    return RunFacts(requested, simulated, error, missed, saturation, diverged, scan.finite,
+                    scan.reference_clock), notes
 
 
 def verdict_entry(bag: BagFile, info: RunInfo, steady_object_error: Sequence[float] | None,

@@ -93,7 +93,10 @@ class ClosedLoopRun:
     ``object_twist`` (simulated object), ``desired_object_pose`` (x_a,d of the
     CLIK), ``tip_wrenches`` (n+1, 2, 3) (lambda_j), ``internal_wrench`` (h_i),
     ``object_space_error`` (r of (14); NaN while the active law has none) and
-    ``law_index`` into ``law_names``.
+    ``law_index`` into ``law_names``.  ``path``: ``fused`` when the loop ran as the
+    compiled kernel (:mod:`coop_bringup.fused_loop`), ``python`` when it ran in
+    Python.  ``refused``: the states the controller refused (no torque: ``tau`` NaN),
+    ``refusal`` why it refused the first of them ("" for none).
     """
 
     t: np.ndarray
@@ -116,6 +119,9 @@ class ClosedLoopRun:
     true_radius: float
     nominal_radius: float
     gains: Gains = field(repr=False)
+    path: str = "python"
+    refused: int = 0
+    refusal: str = ""
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -148,7 +154,7 @@ class ClosedLoopRun:
         same loop is exactly this prefix: the loop is causal)."""
         keep = self.window(0.0, t_end)
         arrays = {name: getattr(self, name)[keep] for name in _TIME_SERIES}
-        return replace(self, **arrays)
+        return replace(self, refused=int(np.isnan(arrays["tau"][:, 0]).sum()), **arrays)
 
 
 _TIME_SERIES = ("t", "q", "qd", "q_d", "qd_d", "qdd_d", "tau", "effort", "object_pose", "object_twist",
@@ -219,7 +225,7 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
                     emergency_stop: tuple[int, int] | None = None,
                     sensors: Callable[[int, np.ndarray, np.ndarray, np.ndarray],
                                       tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
-                    command_delay: int = 0) -> ClosedLoopRun:
+                    command_delay: int = 0, fused: bool | None = None) -> ClosedLoopRun:
     """The loop of the module docstring over an already built simulator, laws and
     reference.  ``schedule`` is a sorted list of (first sample index, index into
     ``laws``) starting at sample 0.  ``soft_start``: None for none.  ``actuation``:
@@ -235,7 +241,12 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
     :mod:`coop_bringup.study_sensors`).  ``command_delay`` d >= 0 whole periods: the
     torque applied over period k is the answer to state max(0, k - d) (before t = 0
     the controller held the initial state), as a transport delay between the
-    controller and the joints."""
+    controller and the joints.
+
+    ``fused``: None runs the loop as one compiled kernel
+    (:mod:`coop_bringup.fused_loop`) when it models everything asked, else in
+    Python; False always in Python; True in the kernel or a ValueError saying why
+    not.  The run's ``path`` says which ran; both give the same run to rounding."""
     if len(trajectory) < n_steps + 1:
         raise ValueError(f"the reference has {len(trajectory)} samples, the run needs "
                          f"{n_steps + 1}")
@@ -243,15 +254,29 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
             or command_delay < 0:
         raise ValueError(f"command_delay must be a whole number of periods >= 0, got "
                          f"{command_delay!r}")
-    in_flight: deque = deque()            # answers on their way to the joints
     n = n_steps + 1
     if actuation is None:
         actuation = _actuation(schema.defaults("coop_sim"))
+    reference = JointReference(int(round(trajectory.t[0] * 1e9)), int(round(dt * 1e9)),
+                               trajectory.q, trajectory.qd, trajectory.qdd)
+    if fused is not False:
+        from . import fused_loop          # it builds on this module
+        why_not = fused_loop.fusable(simulator, laws, schedule, emergency_stop=emergency_stop,
+                                     sensors=sensors, soft_start=soft_start)
+        if why_not is not None and fused:
+            raise ValueError(f"the loop cannot run compiled: {why_not}")
+        if why_not is None:
+            records = fused_loop.run_fused(simulator, laws[0], reference, n_steps, dt,
+                                           soft_start=soft_start, actuation=actuation,
+                                           sensors=sensors, command_delay=command_delay)
+            return _run(records, simulator, laws, np.zeros(n, dtype=np.int64), trajectory, dt,
+                        gains, "fused")
+    in_flight: deque = deque()            # answers on their way to the joints
+    refusal = ""                          # why the controller refused its first state
     plant = Plant(simulator, actuation, dt)
     active = schedule[0][1]
     controller = ControllerCore(laws[active], soft_start)
-    controller.set_reference(JointReference(int(round(trajectory.t[0] * 1e9)), int(round(dt * 1e9)),
-                                            trajectory.q, trajectory.qd, trajectory.qdd))
+    controller.set_reference(reference)
     rec = {name: np.empty((n, simulator.model.n_joints)) for name in ("q", "qd", "tau", "effort")}
     pose = np.empty((n, 3))
     twist = np.empty((n, 3))
@@ -272,6 +297,8 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
         q_m, qd_m, wrenches_m = (state.q, state.qd, outputs.tip_wrenches) if sensors is None \
             else sensors(k, state.q, state.qd, outputs.tip_wrenches)      # what is measured
         result = controller.update(plant.stamp_ns, q_m, qd_m, effort, wrenches_m)  # 3. torque
+        if result is None and not refusal:
+            refusal = controller.reason
         rec["q"][k] = state.q                                             # 4. record, step
         rec["qd"][k] = state.qd
         rec["tau"][k] = np.nan if result is None else result.torque
@@ -289,15 +316,28 @@ def run_closed_loop(simulator: ClosedChainSimulator, laws: Sequence[ControlLaw],
             command = in_flight.popleft()
         if k < n_steps and not plant.advance(command):
             raise plant.divergence
-    nominal = laws[0].model.radius
-    return ClosedLoopRun(
-        t=dt * np.arange(n), q=rec["q"], qd=rec["qd"], q_d=np.array(trajectory.q[:n]),
-        qd_d=np.array(trajectory.qd[:n]), qdd_d=np.array(trajectory.qdd[:n]), tau=rec["tau"],
-        effort=rec["effort"], object_pose=pose, object_twist=twist,
-        desired_object_pose=np.array(trajectory.object_pose[:n]), tip_wrenches=wrenches,
-        internal_wrench=internal, object_space_error=error, law_index=law_index,
-        law_names=tuple(type(l).name or type(l).__name__ for l in laws), dt=dt,
-        true_radius=simulator.model.radius, nominal_radius=nominal, gains=gains)
+    records = dict(q=rec["q"], qd=rec["qd"], tau=rec["tau"], effort=rec["effort"], object_pose=pose,
+                   object_twist=twist, tip_wrenches=wrenches, internal_wrench=internal,
+                   object_space_error=error)
+    return _run(records, simulator, laws, law_index, trajectory, dt, gains, "python", refusal)
+
+
+def _run(records: dict[str, np.ndarray], simulator: ClosedChainSimulator,
+         laws: Sequence[ControlLaw], law_index: np.ndarray, trajectory: JointTrajectory,
+         dt: float, gains: Gains, path: str, refusal: str = "") -> ClosedLoopRun:
+    """The recorded run of ``records`` (the loop's series)."""
+    n = law_index.size
+    if not refusal and np.isnan(records["tau"][:, 0]).any():   # the compiled loop's refusal
+        k = int(np.argmax(np.isnan(records["tau"][:, 0])))
+        law = laws[int(law_index[k])]
+        refusal = (f"law {law.name} returns a torque that is not {law.model.n_joints} finite "
+                   f"values at the state stamped {k * dt:.6f} s")
+    return ClosedLoopRun(refused=int(np.isnan(records["tau"][:, 0]).sum()), refusal=refusal,
+        t=dt * np.arange(n), q_d=np.array(trajectory.q[:n]), qd_d=np.array(trajectory.qd[:n]),
+        qdd_d=np.array(trajectory.qdd[:n]), desired_object_pose=np.array(trajectory.object_pose[:n]),
+        law_index=law_index, law_names=tuple(type(l).name or type(l).__name__ for l in laws),
+        dt=dt, true_radius=simulator.model.radius, nominal_radius=laws[0].model.radius,
+        gains=gains, path=path, **records)
 
 
 def run_case_study(params: CaseStudyParameters, law_name: str, true_radius: float | None = None,

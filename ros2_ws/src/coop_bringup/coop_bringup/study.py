@@ -65,6 +65,7 @@ from coop_model.verdict import VerdictThresholds
 
 from .closed_loop import CaseStudyTask
 from .config import parameter_file
+from .fused_loop import loop_of
 from .study_case import OUTCOME_FIELDS, CaseResult, CaseTask, StudyContext
 from .study_engine import ENGINES, EngineError, default_jobs, open_engine
 from .study_file import (Dimension, StudyFileError, StudySpec, load_study_file, point_values,
@@ -282,8 +283,9 @@ def _unusable(out_dir: Path, cause: str) -> StudyError:
     return StudyError(f"output directory {out_dir} is not usable: {cause} (choose a writable --out)")
 
 
-def _check_output_dir(out_dir: Path) -> None:
-    """Refuse, changing nothing, a directory the study may not write into."""
+def _check_output_dir(out_dir: Path, key: str, force: bool) -> None:
+    """Refuse, changing nothing, a directory the study may not write into: one that
+    is not a study's, or (without ``force``) one holding another study's results."""
     existing = out_dir
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
@@ -308,6 +310,15 @@ def _check_output_dir(out_dir: Path) -> None:
         path = out_dir / name
         if path.is_dir() and not path.is_symlink():
             raise _unusable(out_dir, f"{path} is a directory")
+    try:
+        earlier = json.loads((out_dir / "summary.json").read_text()).get("key")
+    except (OSError, ValueError, AttributeError):
+        earlier = None
+    if earlier and earlier != key and not force:
+        raise StudyError(f"output directory {out_dir} holds the results of another study (key "
+                         f"{str(earlier)[:16]}: other cases, laws, seed or files); nothing was "
+                         f"changed: choose another --out, rerun that study's command to resume "
+                         f"it, or pass --force to replace its results")
 
 
 def _prepare_output_dir(out_dir: Path, key: str) -> Path:
@@ -419,7 +430,7 @@ def run_study(options: StudyOptions, out_dir: str | Path, *, force: bool = False
         except (KeyError, ValueError) as exc:   # pragma: no cover - the file is validated
             raise StudyError(f"case {index}: {exc}") from None
         tasks.append(CaseTask(context, index, tuple(point_values(spec, inputs).items()), inputs))
-    _check_output_dir(out_dir)
+    _check_output_dir(out_dir, key, force)
     try:
         engine = open_engine(options.engine, jobs, options.scheduler)
         engine.__enter__()
@@ -444,7 +455,8 @@ def run_study(options: StudyOptions, out_dir: str | Path, *, force: bool = False
     header = {"key": key, "study_file": str(options.study_file or study_file()),
               "params_file": str(options.params_file or parameter_file()),
               "cases": options.cases, "sampler": options.sampler, "seed": options.seed,
-              "laws": list(laws), "duration": options.duration, "spec": spec.as_dict(),
+              "laws": list(laws), "loops": {law: loop_of(law) for law in laws},
+              "duration": options.duration, "spec": spec.as_dict(),
               "computed": len(todo), "reused": reused,
               "compute_s": round(sum(results[t.index].wall_s for t in todo), 3)}
     try:

@@ -34,11 +34,12 @@ import os
 import socket
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
-from coop_control.laws import make_law
+from coop_control.laws import ControlLaw, available_laws, make_law
 from coop_model.cooperative import CooperativeModel
 from coop_model.parameters import CaseStudyParameters
 
@@ -182,12 +183,26 @@ def _prepare(task: CaseTask) -> _Prepared:
                      int(inputs.actuation.get("delay_periods", 0)))
 
 
+#: the laws known when this process ran its first case (name -> class)
+_known_laws = lru_cache(maxsize=1)(available_laws)
+
+
+def _make_law(name: str, model: CooperativeModel, gains, dt: float) -> ControlLaw:
+    """``make_law``, with the law classes looked up once per process (``make_law``
+    scans the plug-in entry points at every call, which costs more than a case's
+    closed loop); a name not known then goes through ``make_law`` (its error)."""
+    cls = _known_laws().get(name)
+    if cls is None:
+        return make_law(name, model, gains, control_period=dt)
+    return cls(model, gains, control_period=dt)
+
+
 def _run_law(task: CaseTask, case: _Prepared, law: str) -> dict[str, Any]:
     """The outcome of one law on the case (the sweep point's path, module docstring)."""
     setup = case.setup
     params, dt = setup.params, setup.params.control_period
     try:
-        controller = make_law(law, case.nominal, params.gains, control_period=dt)
+        controller = _make_law(law, case.nominal, params.gains, dt)
         simulator = StudySimulator.assembled(case.plant, params.initial_object_pose)
     except ValueError as exc:          # ParameterError too: the case cannot start
         return dict(status="rejected", message=str(exc))

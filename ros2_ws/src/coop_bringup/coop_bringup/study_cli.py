@@ -120,6 +120,9 @@ def _report(result: StudyResult) -> None:
           f"{result.count('unsettled')} unsettled, {result.count('failed')} failed, "
           f"{result.count('rejected')} rejected, {result.count('error')} error rows; "
           f"wrote {result.results_path}")
+    loops = result.summary.get("loops", {})
+    print("  loops: " + ", ".join(f"{law} {'compiled kernel' if loop == 'compiled' else 'Python loop'}"
+                                  for law, loop in loops.items()))
     for line in headline_lines(result.summary):
         print(f"  {line}")
 

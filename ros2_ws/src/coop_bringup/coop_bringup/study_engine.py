@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -50,7 +51,14 @@ class EngineError(RuntimeError):
 
 
 def _ignore_sigint() -> None:
+    """A pool worker's start: SIGINT ignored (the study handles Ctrl-C), and SIGKILL
+    when the study's process dies (Linux), so that a killed study leaves no workers."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):   # not Linux: the workers end with their queue
+        pass
 
 
 class LocalEngine:
@@ -163,13 +171,17 @@ class DaskEngine:
                     if main:
                         signal.signal(signal.SIGINT, previous)
                 self.client = Client(self.cluster)
-        except (OSError, TimeoutError, ValueError) as exc:
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
             self.__exit__()
             where = f"the Dask scheduler at {self.scheduler}" if self.scheduler else \
                 "a local Dask cluster"
             text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise EngineError(f"cannot reach {where} within {DASK_CONNECT_TIMEOUT:g} s: "
-                              f"{text}") from None
+                              f"{text} (the address is tcp://HOST:PORT)") from None
+        if self.scheduler and not self.client.scheduler_info().get("workers"):
+            print(f"coop_study: the Dask scheduler at {self.scheduler} has no workers yet; the "
+                  f"study waits for them (start `dask worker {self.scheduler} --nthreads 1`)",
+                  file=sys.stderr, flush=True)
         return self
 
     def __exit__(self, *exc) -> None:

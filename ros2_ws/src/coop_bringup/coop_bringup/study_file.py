@@ -566,6 +566,9 @@ def load_study_file(path: str | Path, links: int = 3) -> StudySpec:
     except yaml.YAMLError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise StudyFileError(f"{source}: not valid YAML ({first})") from None
+    if document is None:
+        raise StudyFileError(f"{source}: the file is empty: give the uncertain quantities "
+                             f"(model, sensors, actuation; the shipped study.yaml is an example)")
     return parse_study(document, source, links)
 
 

@@ -17,7 +17,8 @@ controller, actuation and simulator cores as the graph and the sweeps.
 - **Joint friction** (:class:`JointFriction`, :class:`StudySimulator`): the generalised
   joint force of the simulated arms is tau + tau_f(qd) with
   tau_f = -b qd - c tanh(qd / v_s) (viscous b, Coulomb c smoothed below the slip
-  velocity v_s), evaluated at every RK4 stage (:func:`friction_rk4_step`) and in the
+  velocity v_s), evaluated at every RK4 stage
+  (:func:`coop_sim.closed_chain.friction_rk4_step`) and in the
   wrist wrenches of each state.  The torque the simulator reports applied
   (``joint_states.effort``) stays the motor torque.  The power it takes out of the
   arms is tau_f . qd = -b |qd|^2 - c qd tanh(qd / v_s) <= 0.
@@ -28,14 +29,13 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import numpy as np
-from numba import njit
 
-from coop_sim.closed_chain import derivative, project
+from coop_sim.closed_chain import divergence, friction_rk4_step, friction_torque
+from coop_sim.simulator import MAX_CONSTRAINT_VIOLATION, MAX_SPEED
 
 from .sweep_point import _WatchedSimulator
 
-__all__ = ["SensorModel", "JointFriction", "StudySimulator", "friction_torque",
-           "friction_rk4_step", "noise_rng"]
+__all__ = ["SensorModel", "SensorOffsets", "JointFriction", "StudySimulator", "noise_rng"]
 
 #: the noise stream of each sensor quantity (part of the seed of its draws)
 _STREAMS = {"encoder_noise": 1, "velocity_noise": 2, "ft_force_noise": 3, "ft_moment_noise": 4}
@@ -113,42 +113,27 @@ class SensorModel:
                                                       (samples, 2))
         return q, qd, wrench
 
-    def measurement(self, samples: int, seed: int, case: int) -> Callable | None:
+    def measurement(self, samples: int, seed: int, case: int) -> "SensorOffsets | None":
         """The ``sensors`` of :func:`~coop_bringup.closed_loop.run_closed_loop` for a
         run of ``samples`` samples (None when :attr:`ideal`)."""
         if self.ideal:
             return None
-        dq, dqd, dw = self.offsets(samples, seed, case)
-
-        def measure(k: int, q: np.ndarray, qd: np.ndarray, wrenches: np.ndarray):
-            return q + dq[k], qd + dqd[k], np.asarray(wrenches) + dw[k]
-        return measure
+        return SensorOffsets(*self.offsets(samples, seed, case))
 
 
-@njit(cache=True)
-def friction_torque(qd, viscous, coulomb, slip_velocity):
-    """tau_f = -b qd - c tanh(qd / v_s), per joint."""
-    return -viscous * qd - coulomb * np.tanh(qd / slip_velocity)
+@dataclass(frozen=True, eq=False)
+class SensorOffsets:
+    """What the controller measures on top of the true state at each sample k:
+    ``q[k]``, ``qd[k]`` (samples, n) and ``wrenches[k]`` (samples, 2, 3).  Called as
+    the ``sensors`` of :func:`~coop_bringup.closed_loop.run_closed_loop`; the compiled
+    loop (:mod:`coop_bringup.fused_loop`) reads the arrays."""
 
+    q: np.ndarray
+    qd: np.ndarray
+    wrenches: np.ndarray
 
-@njit(cache=True)
-def friction_rk4_step(arrays, x, tau, dt, viscous, coulomb, slip_velocity):
-    """:func:`coop_sim.closed_chain.rk4_step` with the joint friction of each stage's
-    velocities added to the held torque, then the same projection."""
-    n = tau.size
-    nq = x.size // 2
-    k1, _ = derivative(arrays, x, tau + friction_torque(x[nq:nq + n], viscous, coulomb,
-                                                        slip_velocity))
-    x2 = x + 0.5 * dt * k1
-    k2, _ = derivative(arrays, x2, tau + friction_torque(x2[nq:nq + n], viscous, coulomb,
-                                                         slip_velocity))
-    x3 = x + 0.5 * dt * k2
-    k3, _ = derivative(arrays, x3, tau + friction_torque(x3[nq:nq + n], viscous, coulomb,
-                                                         slip_velocity))
-    x4 = x + dt * k3
-    k4, _ = derivative(arrays, x4, tau + friction_torque(x4[nq:nq + n], viscous, coulomb,
-                                                         slip_velocity))
-    return project(arrays, x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+    def __call__(self, k: int, q: np.ndarray, qd: np.ndarray, wrenches: np.ndarray):
+        return q + self.q[k], qd + self.qd[k], np.asarray(wrenches) + self.wrenches[k]
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,12 +177,13 @@ class StudySimulator(_WatchedSimulator):
 
     friction: JointFriction | None = None
 
-    def _integrate(self, tau: np.ndarray, dt: float) -> np.ndarray:
+    def _integrate(self, tau: np.ndarray, dt: float) -> tuple[np.ndarray, int, int, float]:
         f = self.friction
         if f is None or not f.active:
             return super()._integrate(tau, dt)
-        return friction_rk4_step(self._arrays, self._x, tau, dt, f.viscous, f.coulomb,
-                                 float(f.slip_velocity))
+        x = friction_rk4_step(self._arrays, self._x, tau, dt, f.viscous, f.coulomb,
+                              float(f.slip_velocity))
+        return (x, *divergence(self._arrays, x, MAX_SPEED, MAX_CONSTRAINT_VIOLATION))
 
     def _joint_torque(self) -> np.ndarray:
         f = self.friction

@@ -234,6 +234,10 @@ def _markdown(summary: Mapping[str, Any]) -> str:
                  f"{summary.get('seed', '?')}), laws {', '.join(summary['laws'])}, "
                  f"{summary.get('duration', '?')} s each; study file "
                  f"`{summary.get('study_file', '?')}`; key `{str(summary.get('key', ''))[:16]}`.")
+    if summary.get("loops"):
+        lines.append("Loops: " + ", ".join(f"`{law}` {loop}" for law, loop in summary["loops"].items())
+                     + " (compiled: the fused kernel of `coop_bringup.fused_loop`; python: the "
+                     "Python loop, for plug-in laws).")
     lines += ["", "## Headline", ""] + [f"- {line}" for line in headline_lines(summary)]
     lines += ["", "## Quantiles", "",
               "| law | metric | n | 5 % | 25 % | 50 % | 75 % | 95 % | 99 % | max |",

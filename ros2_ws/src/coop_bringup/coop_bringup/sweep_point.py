@@ -14,7 +14,8 @@ Row ``status``:
 - ``rejected``: the point could not start (the law refused the scaled gains, or
   the true object cannot be assembled); ``verdict`` is ``not run``;
 - ``error``: any other exception, with its message; ``verdict`` is ``not run``;
-  not cached, so a rerun retries it.
+  not cached, so a rerun retries it.  Also a run whose law refused every state (it
+  raised, or gave no finite torque): ``message`` says why.
 
 ``failed``, ``rejected`` and ``error`` are :data:`FAILED_STATUSES`.  ``stable`` is
 the verdict's ``passed``; ``settled``: passed and the internal force settled.
@@ -155,6 +156,11 @@ def _finished(setup: PointSetup, run: ClosedLoopRun, saturation_steps: int) -> d
     if row["stable"] and not row["settled"]:
         row.update(status="unsettled", message=f"internal force not settled in the last "
                                                f"{STEADY_SPAN} s (spread {spread:.3g} N)")
+    if run.refused == len(run):          # the law never gave a torque: nothing was tested
+        row.update(status="error", message=f"the law refused every state: {run.refusal}")
+    elif run.refused:
+        row["message"] = "; ".join(m for m in (row["message"], f"the law refused {run.refused} "
+                                               f"of {len(run)} states (first: {run.refusal})") if m)
     return row
 
 

@@ -78,10 +78,10 @@ from __future__ import annotations
 
 import numpy as np
 from coop_model.cooperative import CooperativeModel
-from coop_model.kinetostatics import internal_wrench, reported_wrench, rotate
 from coop_model.parameters import Gains, ParameterError
 
-from .laws import LawOutput, Measurement, ObjectSpaceLaw, Reference
+from . import law_kernels
+from .laws import LawOutput, Measurement, ObjectSpaceLaw, Reference, _floats
 
 __all__ = ["ObjectSpaceForceLaw", "force_loop_poles", "DEFAULT_CONTROL_PERIOD"]
 
@@ -155,59 +155,46 @@ class ObjectSpaceForceLaw(ObjectSpaceLaw):
         the centres seen through the two arms, section 4; the midpoint of the tips
         for this grasp) and the orientation, from the measured joints through the
         nominal model."""
-        x_a = self.model.absolute_object_pose(q)
-        return self.model.tip_poses(q), x_a[:2], float(x_a[2])
+        tips, x_a = law_kernels.estimate_object(self._arrays, _floats(q))
+        return tips, x_a[:2].copy(), float(x_a[2])
 
     @staticmethod
     def measured_internal_wrench(tips: np.ndarray, centre: np.ndarray, tip_wrenches):
         """h_i = (h_1 - h_2) / 2 of the measured tip wrenches lambda_j (world axes at
         the tips) reported to ``centre`` (h_j = G_j^T lambda_j); None when
         ``tip_wrenches`` is missing, of the wrong shape or not finite."""
-        if tip_wrenches is None:
+        lam = _measurement(tip_wrenches)
+        if lam is None:
             return None
-        lam = np.asarray(tip_wrenches, dtype=float)
-        if lam.shape != (2, 3) or not np.all(np.isfinite(lam)):
-            return None
-        return internal_wrench(*(reported_wrench(lam[j].copy(), tips[j][:2] - centre)
-                                 for j in range(2)))
+        return law_kernels.measured_internal_wrench(_floats(tips), _floats(centre), lam)
 
     def internal_torque(self, q: np.ndarray, tips: np.ndarray, centre: np.ndarray,
                         command: np.ndarray) -> np.ndarray:
         """J_a^T V u: the joint torques that make the tips exert the wrenches
         +/- G_a,j^-T u, i.e. +/- u reported to ``centre`` (module docstring)."""
-        torque = np.empty(self.model.n_joints)
-        start = 0
-        for j, (arm, qj) in enumerate(zip(self.model.arms, self.model.split(q))):
-            wrench = reported_wrench(command if j == 0 else -command, centre - tips[j][:2])
-            torque[start: start + arm.dof] = arm.jacobian(qj).T @ wrench
-            start += arm.dof
-        return torque
+        return law_kernels.internal_torque(self._arrays, _floats(q), _floats(tips),
+                                           _floats(centre), _floats(command))
 
     def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
-        q = np.asarray(measurement.q, dtype=float)
-        jac, grav = self.jacobian_gravity(q)
-        r = self.object_space_error(jac, q, reference.q)                            # (14)
-        tips, centre, phi = self.estimate_object(q)
-        h_i = self.measured_internal_wrench(tips, centre, measurement.tip_wrenches)
-        desired = np.append(rotate(phi, self.squeeze[:2]), self.squeeze[2])   # object to world axes
-        if h_i is None:
-            self.force_measured = False
-            self.internal_wrench = np.full(3, np.nan)
-            command = desired + self.integral
-        else:
-            self.force_measured = True
-            self.internal_wrench = h_i
-            error = desired - h_i
-            limit = self.force_integral_limit
-            self.integral = np.clip(self.integral + self._ki_dt * error, -limit, limit)
-            command = desired + self.kf * error + self.integral
+        lam = _measurement(measurement.tip_wrenches)
+        torque, r, h_i, desired = law_kernels.object_space_force_torque(
+            self._arrays, _floats(measurement.q), _floats(measurement.qd),
+            np.zeros((2, 3)) if lam is None else lam, lam is not None, _floats(reference.q),
+            _floats(reference.qd), self.kd, self.k_object, self.kf, self._ki_dt,
+            self.force_integral_limit, self.squeeze, self.control_period, self._wpinv_go,
+            self.integral)
+        self.force_measured = bool(np.isfinite(h_i).all())
+        self.internal_wrench = h_i
         self.desired_internal_wrench = desired
-        # the internal torque is held for one period while the chain moves: map it at the
-        # mid-period configuration so that it stays workless to second order in dt
-        q_mid = q + (0.5 * self.control_period) * np.asarray(measurement.qd, dtype=float)
-        tips_mid, centre_mid, _ = self.estimate_object(q_mid)
-        torque = (self.stiffness_torque(jac, r)
-                  + self.internal_torque(q_mid, tips_mid, centre_mid, command)
-                  + self.common_terms(np.asarray(measurement.qd, dtype=float),
-                                      np.asarray(reference.qd, dtype=float), jac, grav))
         return LawOutput(torque, r)
+
+
+def _measurement(tip_wrenches) -> np.ndarray | None:
+    """The wrist wrenches (2, 3) as floats, or None when missing, of the wrong shape
+    or not finite (no measurement)."""
+    if tip_wrenches is None:
+        return None
+    lam = np.ascontiguousarray(tip_wrenches, dtype=float)
+    if lam.shape != (2, 3) or not np.all(np.isfinite(lam)):
+        return None
+    return lam

@@ -43,9 +43,10 @@ from typing import ClassVar, Mapping
 
 import numpy as np
 from coop_model.cooperative import CooperativeModel
-from coop_model.kernels import jacobian_gravity
-from coop_model.kinetostatics import grasp_matrix_pinv
+from coop_model.kernels import half_object_weight, jacobian_gravity
 from coop_model.parameters import Gains, ParameterError
+
+from . import law_kernels
 
 __all__ = [
     "Measurement",
@@ -96,6 +97,11 @@ class LawOutput:
 
     torque: np.ndarray
     object_space_error: np.ndarray | None = None
+
+
+def _floats(value) -> np.ndarray:
+    """``value`` as a contiguous float array (what the compiled kernels take)."""
+    return np.ascontiguousarray(value, dtype=float)
 
 
 def validate_diagonal_gain(name: str, value, size: int) -> np.ndarray:
@@ -164,10 +170,9 @@ class ControlLaw(ABC):
                 raise ParameterError(f"gain '{gain}' is missing from {gains!r}")
             setattr(self, gain, validate_diagonal_gain(gain, getattr(gains, gain),
                                                        sizes.get(gain, n)))
-        #: W^+ g_o of (3): half the object weight reported to each arm (constant).
-        self._wpinv = grasp_matrix_pinv()
-        self._wpinv_go = self._wpinv @ model.object_gravity()
         self._arrays = model.kernel_arrays()
+        #: W^+ g_o of (3): half the object weight reported to each arm (constant).
+        self._wpinv_go = half_object_weight(self._arrays)
 
     def jacobian_gravity(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """J(q) of (8) and g(q) of (9) of the law's model, in one compiled call."""
@@ -177,7 +182,7 @@ class ControlLaw(ABC):
                      grav: np.ndarray) -> np.ndarray:
         """-K_D qd + K_D qd_d + g(q) + J^T(q) W^+ g_o (docs/theory.md §7),
         given J(q) of (8) and g(q) of (9) already evaluated."""
-        return self.kd * (qd_d - qd) + grav + jac.T @ self._wpinv_go
+        return law_kernels.common_terms(self.kd, _floats(qd), _floats(qd_d), jac, grav, self._wpinv_go)
 
     @abstractmethod
     def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
@@ -204,12 +209,9 @@ class JointSpaceLaw(ControlLaw):
     gain_names = ("kp", "kd")
 
     def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
-        q = np.asarray(measurement.q, dtype=float)
-        jac, grav = self.jacobian_gravity(q)
-        torque = (self.kp * (np.asarray(reference.q, dtype=float) - q)
-                  + self.common_terms(np.asarray(measurement.qd, dtype=float),
-                                      np.asarray(reference.qd, dtype=float), jac, grav))
-        return LawOutput(torque, None)
+        return LawOutput(law_kernels.joint_space_torque(
+            self._arrays, _floats(measurement.q), _floats(measurement.qd), _floats(reference.q),
+            _floats(reference.qd), self.kp, self.kd, self._wpinv_go), None)
 
 
 class ObjectSpaceLaw(ControlLaw):
@@ -226,27 +228,18 @@ class ObjectSpaceLaw(ControlLaw):
     name = "object_space"
     gain_names = ("kd", "k_object")
 
-    def __init__(self, model: CooperativeModel, gains: Gains, control_period: float = 0.001) -> None:
-        super().__init__(model, gains, control_period)
-        #: W^+ K (6 x 3) and W^+T (3 x 6), constant.
-        self._wpinv_k = self._wpinv * self.k_object[None, :]
-        self._wpinv_t = self._wpinv.T.copy()
-
     def object_space_error(self, jac: np.ndarray, q: np.ndarray, q_d) -> np.ndarray:
         """r = W^+T J(q) (q_d - q) of (14), given J(q) of (8)."""
-        return self._wpinv_t @ (jac @ (np.asarray(q_d, dtype=float) - q))
+        return law_kernels.object_space_error(jac, _floats(q), _floats(q_d))
 
     def stiffness_torque(self, jac: np.ndarray, r: np.ndarray) -> np.ndarray:
         """J^T(q) W^+ K r, the stiffness term of (15)."""
-        return jac.T @ (self._wpinv_k @ r)
+        return law_kernels.stiffness_torque(jac, self.k_object, _floats(r))
 
     def compute(self, measurement: Measurement, reference: Reference) -> LawOutput:
-        q = np.asarray(measurement.q, dtype=float)
-        jac, grav = self.jacobian_gravity(q)
-        r = self.object_space_error(jac, q, reference.q)                            # (14)
-        torque = (self.stiffness_torque(jac, r)
-                  + self.common_terms(np.asarray(measurement.qd, dtype=float),
-                                      np.asarray(reference.qd, dtype=float), jac, grav))  # (15)
+        torque, r = law_kernels.object_space_torque(                       # (14)-(15)
+            self._arrays, _floats(measurement.q), _floats(measurement.qd), _floats(reference.q),
+            _floats(reference.qd), self.kd, self.k_object, self._wpinv_go)
         return LawOutput(torque, r)
 
 

@@ -56,9 +56,10 @@ class SoftStart:
         return self.offset is not None
 
     def engage(self, t: float, q: np.ndarray, reference: Reference) -> bool:
-        """Start a soft start at time t if the joint error exceeds the threshold."""
+        """Start a soft start at time t if the joint error exceeds the threshold (an
+        error that is not a number never does)."""
         error = np.asarray(q, dtype=float) - reference.q
-        if np.max(np.abs(error)) <= self.threshold:
+        if not np.max(np.abs(error)) > self.threshold:
             return False
         self.offset, self.t0 = error, float(t)
         self.engagements += 1

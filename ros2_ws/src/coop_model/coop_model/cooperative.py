@@ -11,7 +11,7 @@ import numpy as np
 
 from . import kernels
 from .kernels import KernelArrays
-from .kinetostatics import absolute_relative, grasp_matrix_pinv, rotate
+from .kinetostatics import absolute_relative, rotate
 from .parameters import CaseStudyParameters
 from .planar_arm import PlanarArm
 from .joints import JOINT_NAMES
@@ -146,7 +146,7 @@ class CooperativeModel:
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         """tau_g = g(q) + J^T(q) W^+ g_o (section 3): the arms' weight plus half the
         object's weight carried by each arm."""
-        return self.arm_gravity(q) + self.jacobian(q).T @ (grasp_matrix_pinv() @ self.object_gravity())
+        return kernels.gravity_compensation(self._arrays, np.asarray(q, dtype=float))
 
     def grasp_tip_poses(self, object_pose: np.ndarray) -> np.ndarray:
         """Tip poses that grasp the object at ``object_pose`` = (x, y, phi), shape (2, 3)."""

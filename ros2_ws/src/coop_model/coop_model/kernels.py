@@ -17,7 +17,7 @@ from .kinetostatics import object_pose_through_arm, reported_jacobian
 from .planar_arm import arm_dynamics, forward_kinematics, tip_jacobian, tip_jdot_qd
 
 __all__ = ["KernelArrays", "object_poses_jacobian", "arm_gravity", "jacobian_gravity",
-           "jacobian_dot_qd"]
+           "jacobian_dot_qd", "half_object_weight", "gravity_compensation", "mat_vec", "mat_t_vec"]
 
 
 class KernelArrays(NamedTuple):
@@ -67,6 +67,46 @@ def arm_gravity(arrays, q):
 def jacobian_gravity(arrays, q):
     """J(q) of (8) and g(q) of (9) in one call."""
     return object_poses_jacobian(arrays, q)[1], arm_gravity(arrays, q)
+
+
+@njit(cache=True)
+def mat_vec(mat, vec):
+    """mat vec, summed in index order (the same rounding wherever it is called)."""
+    out = np.zeros(mat.shape[0])
+    for i in range(mat.shape[0]):
+        acc = 0.0
+        for k in range(mat.shape[1]):
+            acc += mat[i, k] * vec[k]
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def mat_t_vec(mat, vec):
+    """mat^T vec, summed in index order."""
+    out = np.zeros(mat.shape[1])
+    for i in range(mat.shape[1]):
+        acc = 0.0
+        for k in range(mat.shape[0]):
+            acc += mat[k, i] * vec[k]
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def half_object_weight(arrays):
+    """W^+ g_o of (3) with g_o = (0, m_o g0, 0) of (1): half the object weight at each
+    arm's reported point (6,)."""
+    w = 0.5 * (arrays.object_mass * arrays.gravity)
+    return np.array([0.0, w, 0.0, 0.0, w, 0.0])
+
+
+@njit(cache=True)
+def gravity_compensation(arrays, q):
+    """tau_g = g(q) + J^T(q) W^+ g_o (section 3): the arms' weight plus half the
+    object's weight carried by each arm."""
+    return arm_gravity(arrays, q) + mat_t_vec(object_poses_jacobian(arrays, q)[1],
+                                             half_object_weight(arrays))
 
 
 @njit(cache=True)

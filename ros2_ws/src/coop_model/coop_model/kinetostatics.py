@@ -58,10 +58,11 @@ def rotation(angle: float) -> np.ndarray:
 @njit(cache=True)
 def rotate(angle: float, v: np.ndarray) -> np.ndarray:
     """R(angle) v for a planar vector v."""
-    r = rotation(angle)
+    c = np.cos(angle)
+    s = np.sin(angle)
     out = np.empty(2)
-    out[0] = r[0, 0] * v[0] + r[0, 1] * v[1]
-    out[1] = r[1, 0] * v[0] + r[1, 1] * v[1]
+    out[0] = c * v[0] - s * v[1]
+    out[1] = s * v[0] + c * v[1]
     return out
 
 
@@ -103,7 +104,14 @@ def reported_jacobian(tip_jac: np.ndarray, tip_pose: np.ndarray, grasp_point: np
     """J_j^o = T_j J_j of (8): joint velocities to the velocity of the object frame
     origin as if rigidly attached to end effector j."""
     object_pose = object_pose_through_arm(tip_pose, grasp_point, grasp_angle)
-    return twist_transfer(object_pose[:2] - tip_pose[:2]) @ tip_jac
+    ox = object_pose[0] - tip_pose[0]
+    oy = object_pose[1] - tip_pose[1]
+    out = np.empty_like(tip_jac)       # twist_transfer(o) @ tip_jac, written out
+    for i in range(tip_jac.shape[1]):
+        out[0, i] = tip_jac[0, i] - oy * tip_jac[2, i]
+        out[1, i] = tip_jac[1, i] + ox * tip_jac[2, i]
+        out[2, i] = tip_jac[2, i]
+    return out
 
 
 @njit(cache=True)
@@ -112,7 +120,9 @@ def reported_wrench(tip_wrench: np.ndarray, tip_offset: np.ndarray) -> np.ndarra
 
     ``tip_offset`` is p_tip - p_o; the moment picks up (p_tip - p_o) x f.
     """
-    return twist_transfer(tip_offset).T @ tip_wrench
+    out = tip_wrench.copy()            # twist_transfer(offset).T @ tip_wrench, written out
+    out[2] = tip_wrench[2] - tip_offset[1] * tip_wrench[0] + tip_offset[0] * tip_wrench[1]
+    return out
 
 
 def internal_wrench(h1: np.ndarray, h2: np.ndarray) -> np.ndarray:

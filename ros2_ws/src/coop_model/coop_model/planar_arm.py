@@ -31,9 +31,11 @@ from .angles import wrap_angle
 __all__ = [
     "PlanarArm",
     "arm_dynamics",
+    "arm_dynamics_into",
     "potential_energy",
     "forward_kinematics",
     "tip_jacobian",
+    "tip_terms",
     "tip_jdot_qd",
     "mass_matrix",
     "coriolis_vector",
@@ -45,11 +47,15 @@ __all__ = [
 @njit(cache=True)
 def forward_kinematics(base: np.ndarray, lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Tip pose (x, y, theta_n) of the arm in world coordinates."""
-    theta = np.cumsum(q)
     out = np.empty(3)
-    out[0] = base[0] + np.sum(lengths * np.cos(theta))
-    out[1] = base[1] + np.sum(lengths * np.sin(theta))
-    out[2] = theta[-1]
+    x, y, theta = base[0], base[1], 0.0
+    for k in range(q.size):
+        theta += q[k]
+        x += lengths[k] * np.cos(theta)
+        y += lengths[k] * np.sin(theta)
+    out[0] = x
+    out[1] = y
+    out[2] = theta
     return out
 
 
@@ -68,56 +74,73 @@ def joint_positions(base: np.ndarray, lengths: np.ndarray, q: np.ndarray) -> np.
 
 
 @njit(cache=True)
-def tip_jacobian(lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Jacobian (3 x n) of the tip pose (x, y, theta_n) with respect to q."""
-    n = q.size
-    theta = np.cumsum(q)
-    sx = lengths * np.sin(theta)
-    cx = lengths * np.cos(theta)
-    jac = np.empty((3, n))
+def tip_terms(lengths: np.ndarray, sin: np.ndarray, cos: np.ndarray, omega2: np.ndarray,
+              jac: np.ndarray, jdot_qd: np.ndarray) -> None:
+    """The tip Jacobian (3 x n) into ``jac`` and Jdot qd (3,) into ``jdot_qd``, from
+    sin theta_k, cos theta_k and omega_k^2 of the absolute link angles and rates
+    (what :func:`arm_dynamics_into` leaves in its ``trig``)."""
     sum_s = 0.0
     sum_c = 0.0
-    for i in range(n - 1, -1, -1):
-        sum_s += sx[i]
-        sum_c += cx[i]
+    acc_x = 0.0
+    acc_y = 0.0
+    for i in range(lengths.size - 1, -1, -1):
+        sum_s += lengths[i] * sin[i]
+        sum_c += lengths[i] * cos[i]
         jac[0, i] = -sum_s
         jac[1, i] = sum_c
         jac[2, i] = 1.0
+        acc_x -= lengths[i] * omega2[i] * cos[i]
+        acc_y -= lengths[i] * omega2[i] * sin[i]
+    jdot_qd[0] = acc_x
+    jdot_qd[1] = acc_y
+    jdot_qd[2] = 0.0
+
+
+@njit(cache=True)
+def _absolute(q: np.ndarray, qd: np.ndarray, trig: np.ndarray) -> np.ndarray:
+    """sin theta_k, cos theta_k and omega_k^2 into the first three rows of ``trig``."""
+    theta = 0.0
+    omega = 0.0
+    for k in range(q.size):
+        theta += q[k]
+        omega += qd[k]
+        trig[0, k] = np.sin(theta)
+        trig[1, k] = np.cos(theta)
+        trig[2, k] = omega * omega
+    return trig
+
+
+@njit(cache=True)
+def tip_jacobian(lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Jacobian (3 x n) of the tip pose (x, y, theta_n) with respect to q."""
+    trig = _absolute(q, q, np.empty((3, q.size)))
+    jac = np.empty((3, q.size))
+    tip_terms(lengths, trig[0], trig[1], trig[2], jac, np.empty(3))
     return jac
 
 
 @njit(cache=True)
 def tip_jdot_qd(lengths: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """The term Jdot(q, qd) qd: the tip acceleration when qdd = 0 (centripetal part)."""
-    theta = np.cumsum(q)
-    omega2 = np.cumsum(qd) ** 2
+    trig = _absolute(q, qd, np.empty((3, q.size)))
     out = np.empty(3)
-    out[0] = -np.sum(lengths * omega2 * np.cos(theta))
-    out[1] = -np.sum(lengths * omega2 * np.sin(theta))
-    out[2] = 0.0
+    tip_terms(lengths, trig[0], trig[1], trig[2], np.empty((3, q.size)), out)
     return out
 
 
 @njit(cache=True)
-def arm_dynamics(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray, inertia: np.ndarray,
-                 gravity: float, q: np.ndarray, qd: np.ndarray):
-    """M(q), c(q, qd) and g(q) of (9) in one pass over the links (the simulator's kernel).
-
-    With Jv_k the Jacobian of the centre of mass of link k, whose column i <= k is
-    sum_{j=i}^{k-1} L_j e_perp(theta_j) + lc_k e_perp(theta_k), and a_k its
-    acceleration at qdd = 0:  M = sum m_k Jv_k^T Jv_k + I_k Jw_k^T Jw_k,
-    c = sum m_k Jv_k^T a_k,  g = sum m_k g0 Jv_k^T e_y.
-    """
+def arm_dynamics_into(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray, inertia: np.ndarray,
+                      gravity: float, q: np.ndarray, qd: np.ndarray, big_m: np.ndarray,
+                      bias_c: np.ndarray, bias_g: np.ndarray, trig: np.ndarray):
+    """:func:`arm_dynamics` written into ``big_m`` (n x n), ``bias_c`` and ``bias_g``
+    (n,), with ``trig`` (5 x n) as scratch; it leaves sin theta_k, cos theta_k and
+    omega_k^2 in ``trig[:3]`` (for :func:`tip_terms`)."""
     n = q.size
-    theta = np.cumsum(q)
-    omega2 = np.cumsum(qd) ** 2
-    s = np.sin(theta)
-    c = np.cos(theta)
-    big_m = np.zeros((n, n))
-    bias_c = np.zeros(n)
-    bias_g = np.zeros(n)
-    jvx = np.empty(n)
-    jvy = np.empty(n)
+    _absolute(q, qd, trig)
+    s, c, omega2, jvx, jvy = trig[0], trig[1], trig[2], trig[3], trig[4]
+    big_m[:, :] = 0.0
+    bias_c[:] = 0.0
+    bias_g[:] = 0.0
     ax_joint = 0.0  # acceleration of joint k at qdd = 0
     ay_joint = 0.0
     for k in range(n):
@@ -139,6 +162,21 @@ def arm_dynamics(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray, inertia
         ax_joint -= lengths[k] * omega2[k] * c[k]
         ay_joint -= lengths[k] * omega2[k] * s[k]
     return big_m, bias_c, bias_g
+
+
+@njit(cache=True)
+def arm_dynamics(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray, inertia: np.ndarray,
+                 gravity: float, q: np.ndarray, qd: np.ndarray):
+    """M(q), c(q, qd) and g(q) of (9) in one pass over the links (the simulator's kernel).
+
+    With Jv_k the Jacobian of the centre of mass of link k, whose column i <= k is
+    sum_{j=i}^{k-1} L_j e_perp(theta_j) + lc_k e_perp(theta_k), and a_k its
+    acceleration at qdd = 0:  M = sum m_k Jv_k^T Jv_k + I_k Jw_k^T Jw_k,
+    c = sum m_k Jv_k^T a_k,  g = sum m_k g0 Jv_k^T e_y.
+    """
+    n = q.size
+    return arm_dynamics_into(lengths, com, mass, inertia, gravity, q, qd, np.empty((n, n)),
+                             np.empty(n), np.empty(n), np.empty((5, n)))
 
 
 def mass_matrix(lengths: np.ndarray, com: np.ndarray, mass: np.ndarray,

@@ -22,7 +22,8 @@ __all__ = ["VerdictThresholds", "RunFacts", "Verdict", "judge", "FAILURES", "THR
            "add_threshold_arguments", "thresholds_from_arguments"]
 
 #: every reason a run can fail, in the order they are reported
-FAILURES = ("diverged", "non-finite", "incomplete", "missed commands", "saturated", "unsettled")
+FAILURES = ("diverged", "off-clock reference", "non-finite", "incomplete", "missed commands",
+            "saturated", "unsettled")
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,9 @@ class RunFacts:
     saturation_steps: int = 0
     diverged: bool = False
     finite: bool = True
+    #: the controller's report that its reference and the states are on different
+    #: clocks (the reference then never applied: the run means nothing), or None
+    reference_clock: str | None = None
 
 
 @dataclass(frozen=True)
@@ -148,6 +152,9 @@ def judge(facts: RunFacts, thresholds: VerdictThresholds = VerdictThresholds()) 
     found: list[tuple[str, str]] = []
     if facts.diverged:
         found.append(("diverged", f"the integration diverged at t = {facts.simulated_s:.3f} s"))
+    if facts.reference_clock:
+        found.append(("off-clock reference", f"the controller followed no reference: "
+                                             f"{facts.reference_clock}"))
     error = facts.steady_object_error
     finite_error = error is not None and all(math.isfinite(float(v)) for v in error)
     if not facts.finite or (error is not None and not finite_error):

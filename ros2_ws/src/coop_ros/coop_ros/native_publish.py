@@ -20,6 +20,8 @@ from typing import Sequence
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+
+import coop_model  # noqa: F401 - points numba's cache first (coop_model.kernel_cache)
 from numba.extending import intrinsic
 
 __all__ = ["rcl_publish_address", "usleep_address", "publisher_address", "SlotTable", "publish",

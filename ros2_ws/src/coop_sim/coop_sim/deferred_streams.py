@@ -31,7 +31,7 @@ from numba import njit
 
 from coop_model import cdr
 from coop_model.cooperative import CooperativeModel
-from coop_model.kinetostatics import rotate, twist_transfer
+from coop_model.kinetostatics import reported_wrench, rotate
 from coop_ros.native_publish import (SlotTable, publish, publisher_address, rcl_publish_address,
                                      sleep_us, usleep_address)
 
@@ -85,8 +85,8 @@ def _publish_rows(arrays, xs, taus, stamps, wanted, begin, end, values, int32, f
             lam = closed_chain.derivative(arrays, x, taus[i])[1]
             for j in range(2):
                 _put(values, TIP1 + j, first, lam[j, 0], lam[j, 1], 0.0, 0.0, 0.0, lam[j, 2])
-            h1 = twist_transfer(rotate(phi, arrays.grasp_points[0])).T @ lam[0]
-            h2 = twist_transfer(rotate(phi, arrays.grasp_points[1])).T @ lam[1]
+            h1 = reported_wrench(lam[0].copy(), rotate(phi, arrays.grasp_points[0]))
+            h2 = reported_wrench(lam[1].copy(), rotate(phi, arrays.grasp_points[1]))
             _put(values, INTERNAL, first, 0.5 * (h1[0] - h2[0]), 0.5 * (h1[1] - h2[1]), 0.0, 0.0, 0.0,
                  0.5 * (h1[2] - h2[2]))
             if mask[MARKERS]:

@@ -133,10 +133,9 @@ class ClosedChainSimulator:
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"time step must be positive and finite, got {dt!r}")
         try:
-            x = self._integrate(tau, float(dt))
+            x, code, index, value = self._integrate(tau, float(dt))
         except ZeroDivisionError:
             raise SimulationDiverged(self._t, float(dt), "the constraint system became singular") from None
-        code, index, value = closed_chain.divergence(self._arrays, x, MAX_SPEED, MAX_CONSTRAINT_VIOLATION)
         if code != closed_chain.SANE:
             raise SimulationDiverged(self._t, float(dt), self._divergence_reason(code, index, value))
         self._x = x
@@ -144,12 +143,14 @@ class ClosedChainSimulator:
         self._tau = tau
         self.__dict__.pop("outputs", None)
 
-    def _integrate(self, tau: np.ndarray, dt: float) -> np.ndarray:
-        """The state vector one step of dt on, under the held ``tau``: RK4, then the
-        projection.  A subclass may add joint forces here, as the robustness studies'
-        joint friction does (:mod:`coop_bringup.study_sensors`), with
-        :meth:`_joint_torque` to match."""
-        return closed_chain.rk4_step(self._arrays, self._x, tau, dt)
+    def _integrate(self, tau: np.ndarray, dt: float) -> tuple[np.ndarray, int, int, float]:
+        """The state vector one step of dt on, under the held ``tau`` (RK4, then the
+        projection), and the first bound it breaks (:func:`closed_chain.divergence`),
+        in one compiled call.  A subclass may add joint forces here, as the
+        robustness studies' joint friction does (:mod:`coop_bringup.study_sensors`),
+        with :meth:`_joint_torque` to match."""
+        return closed_chain.checked_rk4_step(self._arrays, self._x, tau, dt, MAX_SPEED,
+                                             MAX_CONSTRAINT_VIOLATION)
 
     def wrench_inputs(self) -> tuple[np.ndarray, np.ndarray]:
         """(state vector, generalised joint force) of which :attr:`outputs` gives the
