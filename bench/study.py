@@ -14,13 +14,15 @@ rollout, and the Dask engine's speed-up with two workers.
   ``closed_loop_vs_mujoco_rollout`` is the ratio of the two.
 - ``dask_speedup_2_workers``: the wall time of one study (DASK_CASES cases, the three
   laws, no plots) on a Dask LocalCluster of one single-threaded worker process over
-  that on two, each cluster warmed by a small study first; median of DASK_ROUNDS.
+  that on two: both clusters up and warmed by a small study first, the two runs of a
+  round back to back, the median of DASK_ROUNDS rounds' ratios.
   ``study_rtf_2_workers``: that study's simulated seconds (every law of every case
   that ran) per wall second on the two workers, the whole study included (the
   belief's reference planned per case, the verdicts, the journal, the summary).
 """
 from __future__ import annotations
 
+import contextlib
 import statistics
 import tempfile
 import time
@@ -44,8 +46,8 @@ TRUE_RADIUS = 0.105
 ROUNDS = 5
 REPEATS = 3
 NBATCH = 16
-DASK_CASES = 192
-DASK_ROUNDS = 2
+DASK_CASES = 128
+DASK_ROUNDS = 3
 
 
 def _loop(params, reference, law: str, fused: bool):
@@ -78,21 +80,27 @@ def _mujoco_rollout(model: CooperativeModel, effort: np.ndarray) -> float:
     return time.perf_counter() - start
 
 
-def _dask_study_wall(workers: int, out: Path) -> tuple[float, float]:
+def _dask_walls(out: Path) -> tuple[list[float], list[float], float]:
+    """Wall seconds of the same study on one worker and on two, round by round (both
+    clusters up, the rounds interleaved), and its simulated seconds."""
     from distributed import LocalCluster
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster:
-        address = cluster.scheduler_address
-        run_study(StudyOptions(cases=2 * workers, engine="dask", scheduler=address, seed=99),
-                  out / f"warm{workers}", plots=False, progress=False)   # workers' kernels loaded
-        walls = []
+    walls: list[list[float]] = [[], []]
+    with contextlib.ExitStack() as stack:
+        clusters = [stack.enter_context(LocalCluster(n_workers=n, threads_per_worker=1,
+                                                     processes=True, dashboard_address=":0"))
+                    for n in (1, 2)]
+        for i, cluster in enumerate(clusters):                # the workers' kernels loaded
+            run_study(StudyOptions(cases=2 * (i + 1), engine="dask", seed=99,
+                                   scheduler=cluster.scheduler_address),
+                      out / f"warm{i}", plots=False, progress=False)
         for round_ in range(DASK_ROUNDS):
-            start = time.perf_counter()
-            result = run_study(StudyOptions(cases=DASK_CASES, engine="dask", scheduler=address),
-                               out / f"study{workers}-{round_}", plots=False, progress=False)
-            walls.append(time.perf_counter() - start)
-    simulated = sum(row["simulated_s"] or 0.0 for row in result.rows)
-    return statistics.median(walls), simulated
+            for i, cluster in enumerate(clusters):
+                start = time.perf_counter()
+                result = run_study(StudyOptions(cases=DASK_CASES, engine="dask",
+                                                scheduler=cluster.scheduler_address),
+                                   out / f"study{i}-{round_}", plots=False, progress=False)
+                walls[i].append(time.perf_counter() - start)
+    return walls[0], walls[1], sum(row["simulated_s"] or 0.0 for row in result.rows)
 
 
 def run() -> dict:
@@ -113,8 +121,7 @@ def run() -> dict:
                 rtf[law].append(DURATION / wall)
             python_rtf.append(DURATION / _loop(params, reference, "object_space", False)[0])
             mujoco_rtf.append(NBATCH * DURATION / _mujoco_rollout(true_model, effort))
-        one, _ = _dask_study_wall(1, Path(tmp))
-        two, simulated = _dask_study_wall(2, Path(tmp))
+        one, two, simulated = _dask_walls(Path(tmp))
     figures = {f"closed_loop_rtf_per_core_{law}": round(statistics.median(v), 1)
                for law, v in rtf.items()}
     figures["closed_loop_rtf_per_core"] = min(figures[f"closed_loop_rtf_per_core_{law}"]
@@ -123,11 +130,11 @@ def run() -> dict:
     figures["mujoco_rollout_rtf_per_core"] = round(statistics.median(mujoco_rtf), 1)
     figures["closed_loop_vs_mujoco_rollout"] = round(
         figures["closed_loop_rtf_per_core"] / figures["mujoco_rollout_rtf_per_core"], 2)
-    figures["dask_study_s_1_worker"] = round(one, 2)
-    figures["dask_study_s_2_workers"] = round(two, 2)
-    figures["dask_speedup_2_workers"] = round(one / two, 2)
+    figures["dask_study_s_1_worker"] = round(statistics.median(one), 2)
+    figures["dask_study_s_2_workers"] = round(statistics.median(two), 2)
+    figures["dask_speedup_2_workers"] = round(statistics.median(a / b for a, b in zip(one, two)), 2)
     figures["dask_cases"] = DASK_CASES
-    figures["study_rtf_2_workers"] = round(simulated / two, 1)
+    figures["study_rtf_2_workers"] = round(simulated / statistics.median(two), 1)
     return figures
 
 

@@ -161,6 +161,7 @@ def _loop(plant, x, tau_held, t, belief, code, gains, squeeze, control_period, r
     rec_q, rec_qd, rec_tau, rec_effort, rec_pose, rec_twist, rec_wrench, rec_internal, rec_error = records
     wpinv_go = half_object_weight(belief)
     integral = np.zeros(3)
+    work = closed_chain.workspace(plant.lengths.shape[1])
     recent = np.full((RECENT_COMMANDS, nj), np.nan)
     answered = np.zeros(samples, dtype=np.bool_)
     counts = np.zeros(6, dtype=np.int64)     # commands, refused, soft starts, missed, clipped, watched
@@ -176,7 +177,7 @@ def _loop(plant, x, tau_held, t, belief, code, gains, squeeze, control_period, r
         if friction_on:
             force += closed_chain.friction_torque(qd, viscous, coulomb, slip)
         try:
-            lam = closed_chain.derivative(plant, x, force)[1]
+            lam = closed_chain.wrenches_into(plant, x, force, work)
         except Exception:  # noqa: BLE001 - a singular constraint system at this state
             return (_OUTPUTS_FAILED, k, records, answered, x, tau_held, t, applied, last_command,
                     has_last, last_time, counts, integral)
@@ -243,8 +244,8 @@ def _loop(plant, x, tau_held, t, belief, code, gains, squeeze, control_period, r
             ending = _STEP_FAILED
             break
         try:
-            x1 = closed_chain.rk4_step_with(plant, x, applied, dt, viscous, coulomb, slip,
-                                            friction_on)
+            x1 = closed_chain.step_from(plant, x, applied, dt, viscous, coulomb, slip,
+                                        friction_on, work)
             sane = closed_chain.divergence(plant, x1, MAX_SPEED, MAX_CONSTRAINT_VIOLATION)[0] \
                 == closed_chain.SANE
         except Exception:  # noqa: BLE001 - a singular constraint system

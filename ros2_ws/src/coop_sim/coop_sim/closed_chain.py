@@ -189,12 +189,12 @@ def _mbar_inv_at(arrays, y, rd, lam, n, out):
 
 
 @njit(cache=True)
-def _derivative_into(arrays, x, tau, work, xdot):
+def _solve_into(arrays, x, tau, work, xdot):
     """The state derivative into ``xdot`` and the tip wrenches into the first column
-    of the workspace's last array (:func:`derivative`)."""
+    of the workspace's last array (:func:`derivative`), from the chain of state x
+    already in ``work`` (:func:`_chain`)."""
     n = arrays.lengths.shape[1]
     nq = 2 * n + 3
-    _chain(arrays, x, work)
     chol, y, jac, rd, s_chol, bias, rhs = work[:7]
     accel, lam = work[10], work[11]
     for j in range(2):                          # Mbar^-1 f in accel[:, 0]
@@ -214,6 +214,13 @@ def _derivative_into(arrays, x, tau, work, xdot):
     xdot[:nq] = x[nq:]
     xdot[nq:] = accel[:, 0]
     return xdot
+
+
+@njit(cache=True)
+def _derivative_into(arrays, x, tau, work, xdot):
+    """:func:`_solve_into` after the chain of state x."""
+    _chain(arrays, x, work)
+    return _solve_into(arrays, x, tau, work, xdot)
 
 
 @njit(cache=True)
@@ -320,12 +327,12 @@ def friction_torque(qd, viscous, coulomb, slip_velocity):
 
 
 @njit(cache=True)
-def rk4_step_with(arrays, x, tau, dt, viscous, coulomb, slip_velocity, friction):
-    """:func:`rk4_step` if not ``friction``, else :func:`friction_rk4_step` (one
-    compiled body for callers that decide at run time)."""
+def _rk4(arrays, x, tau, dt, viscous, coulomb, slip_velocity, friction, work, chained):
+    """RK4 with the torque held (plus, if ``friction``, the joint friction of each
+    stage's velocities), then the projection; ``chained``: ``work`` already holds the
+    chain of x (:func:`wrenches_into`), which the first stage then reuses."""
     nq = x.size // 2
     nj = tau.size
-    work = workspace(arrays.lengths.shape[1])
     k = np.empty((4, x.size))
     stage = x.copy()
     for i in range(4):
@@ -333,21 +340,42 @@ def rk4_step_with(arrays, x, tau, dt, viscous, coulomb, slip_velocity, friction)
             stage = x + (0.5 * dt if i < 3 else dt) * k[i - 1]
         force = tau + friction_torque(stage[nq:nq + nj], viscous, coulomb, slip_velocity) \
             if friction else tau
-        _derivative_into(arrays, stage, force, work, k[i])
+        if i > 0 or not chained:
+            _chain(arrays, stage, work)
+        _solve_into(arrays, stage, force, work, k[i])
     return _project_with(arrays, x + (dt / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3]), work)
+
+
+@njit(cache=True)
+def wrenches_into(arrays, x, tau, work):
+    """The tip wrenches lambda (2, 3) at state x under torque tau (:func:`derivative`),
+    leaving the chain of x in ``work`` for :func:`step_from`."""
+    _chain(arrays, x, work)
+    _solve_into(arrays, x, tau, work, np.empty(x.size))
+    return work[11][:, 0].copy().reshape(2, 3)
+
+
+@njit(cache=True)
+def step_from(arrays, x, tau, dt, viscous, coulomb, slip_velocity, friction, work):
+    """:func:`rk4_step` (``friction`` False) or :func:`friction_rk4_step` (True) from
+    the state x whose chain :func:`wrenches_into` left in ``work``: the same step, one
+    chain evaluation fewer."""
+    return _rk4(arrays, x, tau, dt, viscous, coulomb, slip_velocity, friction, work, True)
 
 
 @njit(cache=True)
 def rk4_step(arrays, x, tau, dt):
     """One classical Runge-Kutta step of length dt with the torque held, then projection."""
-    return rk4_step_with(arrays, x, tau, dt, tau, tau, 1.0, False)
+    return _rk4(arrays, x, tau, dt, tau, tau, 1.0, False, workspace(arrays.lengths.shape[1]),
+                False)
 
 
 @njit(cache=True)
 def friction_rk4_step(arrays, x, tau, dt, viscous, coulomb, slip_velocity):
     """:func:`rk4_step` with the joint friction (:func:`friction_torque`) of each stage's
     velocities added to the held torque."""
-    return rk4_step_with(arrays, x, tau, dt, viscous, coulomb, slip_velocity, True)
+    return _rk4(arrays, x, tau, dt, viscous, coulomb, slip_velocity, True,
+                workspace(arrays.lengths.shape[1]), False)
 
 
 @njit(cache=True)
