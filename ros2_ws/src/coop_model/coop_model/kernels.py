@@ -84,13 +84,7 @@ def mat_vec(mat, vec):
 @njit(cache=True)
 def mat_t_vec(mat, vec):
     """mat^T vec, summed in index order."""
-    out = np.zeros(mat.shape[1])
-    for i in range(mat.shape[1]):
-        acc = 0.0
-        for k in range(mat.shape[0]):
-            acc += mat[k, i] * vec[k]
-        out[i] = acc
-    return out
+    return mat_vec(mat.T, vec)
 
 
 @njit(cache=True)
