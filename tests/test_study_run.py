@@ -327,6 +327,23 @@ def test_ctrl_c_stops_the_command_with_130_and_the_rerun_resumes(tmp_path, study
     assert (resumed.computed, resumed.reused) == (24 - done, done)
 
 
+def test_a_reader_that_closes_the_output_early_gets_no_traceback(tmp_path, study_yaml):
+    """``coop_study ... | head -1``: the pipe is closed before the report is printed."""
+    out = tmp_path / "out"
+    read_end, write_end = os.pipe()
+    os.close(read_end)                                 # every write to stdout fails: EPIPE
+    try:
+        done = subprocess.run([sys.executable, "-m", "coop_bringup.study_cli", "--out", str(out),
+                               "--study", str(study_yaml), "--cases", "2", "--laws",
+                               "joint_space", "--duration", "0.3", "--jobs", "1", "--no-plots",
+                               "--no-progress"], stdout=write_end, stderr=subprocess.PIPE,
+                              text=True, timeout=120)
+    finally:
+        os.close(write_end)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
+    assert pq.read_table(out / "results.parquet").num_rows == 2      # the study itself finished
+
+
 def test_coop_study_console_script_is_declared():
     scripts = importlib.metadata.entry_points(group="console_scripts", name="coop_study")
     assert [ep.value for ep in scripts] == ["coop_bringup.study_cli:main"]

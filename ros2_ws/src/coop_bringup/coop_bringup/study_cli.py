@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from typing import NoReturn, Sequence
@@ -133,7 +134,7 @@ def _raise_interrupt(*_) -> None:
 
 def main_study(argv: Sequence[str] | None = None) -> int:
     """The ``coop_study`` command; returns the exit status: 0 done (whatever the
-    cases' status), 1 bad input (one line on stderr, nothing written), 130
+    cases' status, and also when the output's reader closed it early), 1 bad input (one line on stderr, nothing written), 130
     interrupted (finished cases kept)."""
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
@@ -152,7 +153,11 @@ def main_study(argv: Sequence[str] | None = None) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
-    _report(result)
+    try:
+        _report(result)
+        sys.stdout.flush()
+    except BrokenPipeError:     # the reader went away (``coop_study | head``): all is written
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
 
 
