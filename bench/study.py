@@ -16,6 +16,10 @@ rollout, and the Dask engine's speed-up with two workers.
   laws, no plots) on a Dask LocalCluster of one single-threaded worker process over
   that on two: both clusters up and warmed by a small study first, the two runs of a
   round back to back, the median of DASK_ROUNDS rounds' ratios.
+  ``dask_peer_speedup_2_workers``: the same for the peer, in the same rounds:
+  DASK_CASES tasks of pure computation, each as long as a case took on one worker
+  (what the two shared cores allow any such Dask job); ``dask_speedup_vs_peer`` is
+  the ratio of the two.
   ``study_rtf_2_workers``: that study's simulated seconds (every law of every case
   that ran) per wall second on the two workers, the whole study included (the
   belief's reference planned per case, the verdicts, the journal, the summary).
@@ -24,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -47,7 +52,7 @@ ROUNDS = 5
 REPEATS = 3
 NBATCH = 16
 DASK_CASES = 128
-DASK_ROUNDS = 3
+DASK_ROUNDS = 5
 
 
 def _loop(params, reference, law: str, fused: bool):
@@ -80,15 +85,29 @@ def _mujoco_rollout(model: CooperativeModel, effort: np.ndarray) -> float:
     return time.perf_counter() - start
 
 
-def _dask_walls(out: Path) -> tuple[list[float], list[float], float]:
-    """Wall seconds of the same study on one worker and on two, round by round (both
-    clusters up, the rounds interleaved), and its simulated seconds."""
-    from distributed import LocalCluster
-    walls: list[list[float]] = [[], []]
+def _busy(seconds: float) -> float:
+    """The Dask peer's task: ``seconds`` of pure computation, holding the GIL as a case does."""
+    end = time.perf_counter() + seconds
+    spins = 0
+    while time.perf_counter() < end:
+        spins += 1
+    return float(spins)
+
+
+def _dask_walls(out: Path) -> dict[str, list[float]]:
+    """Wall seconds of the same study, and of the peer (DASK_CASES tasks of
+    :func:`_busy` lasting a case's mean time on one worker), on one worker and on two,
+    round by round (both clusters up, every run of a round back to back); and the
+    study's simulated seconds."""
+    import cloudpickle
+    from distributed import Client, LocalCluster
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])   # bench/ is not on the workers' path
+    walls: dict[str, list[float]] = {"study1": [], "study2": [], "peer1": [], "peer2": []}
     with contextlib.ExitStack() as stack:
         clusters = [stack.enter_context(LocalCluster(n_workers=n, threads_per_worker=1,
                                                      processes=True, dashboard_address=":0"))
                     for n in (1, 2)]
+        clients = [stack.enter_context(Client(c.scheduler_address)) for c in clusters]
         for i, cluster in enumerate(clusters):                # the workers' kernels loaded
             run_study(StudyOptions(cases=2 * (i + 1), engine="dask", seed=99,
                                    scheduler=cluster.scheduler_address),
@@ -99,8 +118,14 @@ def _dask_walls(out: Path) -> tuple[list[float], list[float], float]:
                 result = run_study(StudyOptions(cases=DASK_CASES, engine="dask",
                                                 scheduler=cluster.scheduler_address),
                                    out / f"study{i}-{round_}", plots=False, progress=False)
-                walls[i].append(time.perf_counter() - start)
-    return walls[0], walls[1], sum(row["simulated_s"] or 0.0 for row in result.rows)
+                walls[f"study{i + 1}"].append(time.perf_counter() - start)
+            task = walls["study1"][-1] / DASK_CASES
+            for i, client in enumerate(clients):
+                start = time.perf_counter()
+                client.gather(client.map(_busy, [task] * DASK_CASES, pure=False))
+                walls[f"peer{i + 1}"].append(time.perf_counter() - start)
+    walls["simulated"] = [sum(row["simulated_s"] or 0.0 for row in result.rows)]
+    return walls
 
 
 def run() -> dict:
@@ -121,7 +146,7 @@ def run() -> dict:
                 rtf[law].append(DURATION / wall)
             python_rtf.append(DURATION / _loop(params, reference, "object_space", False)[0])
             mujoco_rtf.append(NBATCH * DURATION / _mujoco_rollout(true_model, effort))
-        one, two, simulated = _dask_walls(Path(tmp))
+        walls = _dask_walls(Path(tmp))
     figures = {f"closed_loop_rtf_per_core_{law}": round(statistics.median(v), 1)
                for law, v in rtf.items()}
     figures["closed_loop_rtf_per_core"] = min(figures[f"closed_loop_rtf_per_core_{law}"]
@@ -130,11 +155,17 @@ def run() -> dict:
     figures["mujoco_rollout_rtf_per_core"] = round(statistics.median(mujoco_rtf), 1)
     figures["closed_loop_vs_mujoco_rollout"] = round(
         figures["closed_loop_rtf_per_core"] / figures["mujoco_rollout_rtf_per_core"], 2)
-    figures["dask_study_s_1_worker"] = round(statistics.median(one), 2)
-    figures["dask_study_s_2_workers"] = round(statistics.median(two), 2)
-    figures["dask_speedup_2_workers"] = round(statistics.median(a / b for a, b in zip(one, two)), 2)
+    def speedup(name: str) -> float:
+        return round(statistics.median(a / b for a, b in zip(walls[f"{name}1"], walls[f"{name}2"])), 2)
+    figures["dask_study_s_1_worker"] = round(statistics.median(walls["study1"]), 2)
+    figures["dask_study_s_2_workers"] = round(statistics.median(walls["study2"]), 2)
+    figures["dask_speedup_2_workers"] = speedup("study")
+    figures["dask_peer_speedup_2_workers"] = speedup("peer")
+    figures["dask_speedup_vs_peer"] = round(figures["dask_speedup_2_workers"]
+                                            / figures["dask_peer_speedup_2_workers"], 2)
     figures["dask_cases"] = DASK_CASES
-    figures["study_rtf_2_workers"] = round(simulated / statistics.median(two), 1)
+    figures["study_rtf_2_workers"] = round(walls["simulated"][0]
+                                           / figures["dask_study_s_2_workers"], 1)
     return figures
 
 
