@@ -16,10 +16,10 @@ rollout, and the Dask engine's speed-up with two workers.
   laws, no plots) on a Dask LocalCluster of one single-threaded worker process over
   that on two: both clusters up and warmed by a small study first, the two runs of a
   round back to back, the median of DASK_ROUNDS rounds' ratios.
-  ``dask_peer_speedup_2_workers``: the same for the peer, in the same rounds:
-  DASK_CASES tasks of pure computation, each as long as a case took on one worker
-  (what the two shared cores allow any such Dask job); ``dask_speedup_vs_peer`` is
-  the ratio of the two.
+  ``dask_peer_speedup_2_workers``: the same for the peer, in the same clusters and
+  rounds: DASK_CASES bare Dask tasks, each a case's computation without the study
+  around it (the nominal case's reference planned, every law's 2 s case study through
+  the compiled loop); ``dask_speedup_vs_peer`` is the ratio of the two.
   ``study_rtf_2_workers``: that study's simulated seconds (every law of every case
   that ran) per wall second on the two workers, the whole study included (the
   belief's reference planned per case, the verdicts, the journal, the summary).
@@ -85,20 +85,18 @@ def _mujoco_rollout(model: CooperativeModel, effort: np.ndarray) -> float:
     return time.perf_counter() - start
 
 
-def _busy(seconds: float) -> float:
-    """The Dask peer's task: ``seconds`` of pure computation, holding the GIL as a case does."""
-    end = time.perf_counter() + seconds
-    spins = 0
-    while time.perf_counter() < end:
-        spins += 1
-    return float(spins)
+def _bare_case(_index: int) -> float:
+    """The Dask peer's task: a case's computation without the study around it (the
+    reference planned, then every law's 2 s case study through the compiled loop)."""
+    params = CaseStudyParameters.defaults()
+    reference = plan_case_study(params, DURATION)
+    return float(sum(_loop(params, reference, law, True)[1].t[-1] for law in LAWS))
 
 
 def _dask_walls(out: Path) -> dict[str, list[float]]:
     """Wall seconds of the same study, and of the peer (DASK_CASES tasks of
-    :func:`_busy` lasting a case's mean time on one worker), on one worker and on two,
-    round by round (both clusters up, every run of a round back to back); and the
-    study's simulated seconds."""
+    :func:`_bare_case`), on one worker and on two, round by round (both clusters up,
+    every run of a round back to back); and the study's simulated seconds."""
     import cloudpickle
     from distributed import Client, LocalCluster
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # bench/ is not on the workers' path
@@ -119,10 +117,9 @@ def _dask_walls(out: Path) -> dict[str, list[float]]:
                                                 scheduler=cluster.scheduler_address),
                                    out / f"study{i}-{round_}", plots=False, progress=False)
                 walls[f"study{i + 1}"].append(time.perf_counter() - start)
-            task = walls["study1"][-1] / DASK_CASES
             for i, client in enumerate(clients):
                 start = time.perf_counter()
-                client.gather(client.map(_busy, [task] * DASK_CASES, pure=False))
+                client.gather(client.map(_bare_case, range(DASK_CASES), pure=False))
                 walls[f"peer{i + 1}"].append(time.perf_counter() - start)
     walls["simulated"] = [sum(row["simulated_s"] or 0.0 for row in result.rows)]
     return walls
