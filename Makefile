@@ -6,6 +6,8 @@ PY := $(VENV)/bin/python
 PACKAGES := coop_model coop_ros coop_sim coop_ik coop_control coop_bag coop_bringup coop_foxglove
 PACKAGE_FILES := $(foreach p,$(PACKAGES),ros2_ws/src/$(p)/setup.py ros2_ws/src/$(p)/package.xml)
 STAMP := $(VENV)/.setup-done
+# test processes of `make test` (pytest-xdist; whole files per process)
+TEST_WORKERS ?= 2
 
 .PHONY: setup case-study test bench clean
 
@@ -24,7 +26,7 @@ case-study: setup
 	$(VENV)/bin/case_study all --bags bags --force
 
 test: setup
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 bench: setup
 	$(PY) bench/run.py

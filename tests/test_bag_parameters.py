@@ -104,7 +104,8 @@ def test_the_parameters_and_the_software_read_back_with_the_mcap_reader(other):
     assert software["version"] == importlib.metadata.version("coop_bag")
     assert software["python"] == platform.python_version()
     assert software["rclpy"] and software["ros_distro"]
-    assert re.fullmatch(r"[0-9a-f]{40}", software.get("git_commit", "0" * 40))
+    # the checkout's HEAD, "-dirty" while it has uncommitted changes
+    assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", software.get("git_commit", "0" * 40))
     info = yaml.safe_load((other["bag"] / "metadata.yaml").read_text())
     assert info["rosbag2_bagfile_information"]["custom_data"]["coop.parameters"] == \
         "attachment parameters.yaml"

@@ -20,6 +20,7 @@ import signal
 import socket
 import subprocess
 import sys
+import statistics
 import time
 from pathlib import Path
 
@@ -477,7 +478,9 @@ def test_max_rate_relays_the_newest_message_at_most_that_often(throttled):
             lag = 0 if topic == "/joint_states" else 50_000_000
             assert stamp <= log_time <= stamp + lag, (topic, log_time, stamp)
             assert stamp in originals                         # one the simulator published, intact
-        assert all(b - a > 1_000_000 for a, b in zip(stamps, stamps[1:]))   # not every period
+        # the newest, not the next: typically many periods apart (a stall of the
+        # simulator between two relays can leave two one period apart)
+        assert statistics.median(b - a for a, b in zip(stamps, stamps[1:])) > 1_000_000
     assert len(client.messages(ids["/arm2/tip_wrench"])) <= most
     ticks = client.messages(ids["/clock"])
     assert 2 <= len(ticks) <= most

@@ -11,6 +11,11 @@ call one another (:data:`PACKAGES`): any change to any of them starts a fresh ca
 Base directory: ``NUMBA_CACHE_DIR`` when set, else ``$XDG_CACHE_HOME/coop_kernels``
 (``~/.cache/coop_kernels``).  Where it cannot be created, numba's default (next to
 the sources) is left as it is.
+
+Inside that directory a kernel is filed under its package's name
+(:class:`PackageCacheLocator`), not under a hash of the absolute path numba would use:
+the same sources installed twice (the venv's editable install and a ``colcon build``
+of the workspace, say) share one compiled copy instead of compiling twice.
 """
 from __future__ import annotations
 
@@ -20,7 +25,11 @@ import os
 from pathlib import Path
 from typing import Iterable
 
-__all__ = ["PACKAGES", "source_digest", "kernel_cache_dir", "use_kernel_cache"]
+from numba.core import config
+from numba.core.caching import CacheImpl, UserProvidedCacheLocator
+
+__all__ = ["PACKAGES", "source_digest", "kernel_cache_dir", "use_kernel_cache",
+           "PackageCacheLocator"]
 
 #: the packages with compiled kernels (numba functions that call across their files)
 PACKAGES = ("coop_model", "coop_sim", "coop_control", "coop_ik", "coop_bringup", "coop_ros")
@@ -53,14 +62,35 @@ def kernel_cache_dir() -> Path:
     return Path(base) / source_digest(_package_dirs())[:16]
 
 
+class PackageCacheLocator(UserProvidedCacheLocator):
+    """numba's cache locator for the kernels of :data:`PACKAGES`: ``CACHE_DIR/<package>``,
+    whatever the absolute path of the installed sources.  Sound because ``CACHE_DIR``
+    is already one directory per digest of these sources and numba stamps each entry
+    with a hash of its file's contents.  Any other file is left to numba's own
+    locators (None)."""
+
+    @classmethod
+    def get_suitable_cache_subpath(cls, py_file: str) -> str:
+        return Path(py_file).resolve().parent.name
+
+    @classmethod
+    def from_function(cls, py_func, py_file: str):
+        if Path(py_file).resolve().parent.name not in PACKAGES:
+            return None
+        return super().from_function(py_func, py_file)
+
+
 def use_kernel_cache() -> Path | None:
     """Point numba's cache at :func:`kernel_cache_dir` (before any kernel is compiled
-    or loaded); None, and numba's default kept, where it cannot be created."""
-    from numba.core import config
+    or loaded), the project's kernels filed by :class:`PackageCacheLocator`; None, and
+    numba's default kept, where it cannot be created."""
     try:
         directory = kernel_cache_dir()
         directory.mkdir(parents=True, exist_ok=True)
     except OSError:
         return None
     config.CACHE_DIR = str(directory)
+    if not config.CACHE_LOCATOR_CLASSES:       # numba's own list, ours first
+        config.CACHE_LOCATOR_CLASSES = ",".join(
+            [f"{__name__}.PackageCacheLocator"] + [c.__name__ for c in CacheImpl._locator_classes])
     return directory
