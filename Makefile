@@ -6,7 +6,8 @@ PY := $(VENV)/bin/python
 PACKAGES := coop_model coop_ros coop_sim coop_ik coop_control coop_bag coop_bringup coop_foxglove
 PACKAGE_FILES := $(foreach p,$(PACKAGES),ros2_ws/src/$(p)/setup.py ros2_ws/src/$(p)/package.xml)
 STAMP := $(VENV)/.setup-done
-# test processes of `make test` (pytest-xdist; whole files per process)
+# test processes of `make test` (pytest-xdist; whole files per process); the tests marked
+# `alone` (timing under load) run after them, one at a time
 TEST_WORKERS ?= 2
 
 .PHONY: setup case-study test bench clean
@@ -26,7 +27,10 @@ case-study: setup
 	$(VENV)/bin/case_study all --bags bags --force
 
 test: setup
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
+	status=0; \
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not alone" || status=$$?; \
+	$(PY) -m pytest -m alone || status=$$?; \
+	exit $$status
 
 bench: setup
 	$(PY) bench/run.py

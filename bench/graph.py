@@ -5,6 +5,10 @@
 - ``rtf_processes``: the same with one OS process per node (median of 2 runs);
 - ``rtf_in_process_recording``: in one process with the recorder taking every topic
   (then every 1 kHz topic is filled and serialized; without subscribers they are not);
+- ``recording_speed_ratio`` (:func:`recording_figures`): the stepping alone with the
+  recorder in the graph's process over the same without it, median of 3 interleaved
+  rounds (``_rounds``: each round's), and ``recording_vs_subscribed``: over an unread
+  subscriber on every topic (the recorder's own share);
 - ``step_us``: the in-process graph's wall time per 1 ms step;
 - ``bare_roundtrip_us``: in the same run, a bare rclpy JointState ping-pong between two
   nodes on the same executor, spun the same way (spin_once loop): the floor for one
@@ -40,6 +44,7 @@ real-time factor of the stepping alone, medians over 3 interleaved rounds):
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import socket
 import statistics
@@ -129,6 +134,12 @@ def _stepping_rtf(variant: str) -> tuple[float, dict]:
         made.append(node_factory(port=0, **rate)(context))
         return made[-1]
 
+    def recorder(context):
+        from coop_bag.recorder import Recorder
+        made.append(Recorder(Path(tempfile.mkdtemp(prefix="bench_recording_")) / "bag",
+                             use_sim_time=True, context=context))
+        return made[-1]
+
     def sink(context):
         node = Node("bench_sink", context=context)
         # the cheapest subscriber: DDS keeps one sample per topic, nothing reads it (a deep
@@ -139,7 +150,7 @@ def _stepping_rtf(variant: str) -> tuple[float, dict]:
         return node
 
     extra = {"plain": [], "idle": [bridge], "client": [bridge], "throttled": [bridge],
-             "sink": [sink], "client_process": []}[variant]
+             "sink": [sink], "client_process": [], "recorder": [recorder]}[variant]
     graph = InProcessGraph(law="object_space", duration=DURATION, extra_nodes=extra)
     client = None
     counts: dict = {}
@@ -175,6 +186,10 @@ def _stepping_rtf(variant: str) -> tuple[float, dict]:
                 graph.executor.spin_once(timeout_sec=0.01)
             output, _ = client.communicate("", timeout=30)
             counts = json.loads(output.strip().splitlines()[-1])
+        if variant == "recorder":
+            made[0].close()
+            counts = made[0].message_counts()
+            shutil.rmtree(made[0].writer.path.parent, ignore_errors=True)
         return rtf, counts
     finally:
         if client is not None and client.poll() is None:
@@ -188,6 +203,24 @@ def _stepping_rtf(variant: str) -> tuple[float, dict]:
                 bridge_process.kill()
                 bridge_process.wait()
         graph.close()
+
+
+def recording_figures(rounds: int = 3) -> dict:
+    """The recorder's cost, in interleaved rounds of the stepping alone: the graph
+    recording every topic (``coop_bag.recorder``, in its process) over the graph
+    alone (``recording_speed_ratio``) and over the unread subscriber on every topic
+    (``recording_vs_subscribed``: the recorder's own share, beyond what any
+    subscriber costs the simulator), with each round's ratio."""
+    rtf: dict[str, list[float]] = {v: [] for v in ("plain", "sink", "recorder")}
+    for _ in range(rounds):
+        for variant in rtf:
+            rtf[variant].append(_stepping_rtf(variant)[0])
+    median = {v: statistics.median(values) for v, values in rtf.items()}
+    return {"recording_speed_ratio": round(median["recorder"] / median["plain"], 3),
+            "recording_speed_ratio_rounds": [round(a / b, 3) for a, b in zip(rtf["recorder"], rtf["plain"])],
+            "recording_vs_subscribed": round(median["recorder"] / median["sink"], 3),
+            "recording_rounds_subscribed_speed_ratio": round(median["sink"] / median["plain"], 3),
+            **{f"rtf_stepping_recording_{v}": round(m, 3) for v, m in median.items()}}
 
 
 def foxglove_figures(rounds: int = 3) -> dict:
@@ -235,4 +268,4 @@ def run() -> dict:
             "step_us": round(step_us, 1), "bare_roundtrip_us": round(bare, 1),
             "step_vs_bare_roundtrip": round(step_us / bare, 2),
             "missed_commands": sum(s["missed_commands"] for s in in_process),
-            **foxglove_figures()}
+            **recording_figures(), **foxglove_figures()}

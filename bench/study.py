@@ -14,12 +14,15 @@ rollout, and the Dask engine's speed-up with two workers.
   ``closed_loop_vs_mujoco_rollout`` is the ratio of the two.
 - ``dask_speedup_2_workers``: the wall time of one study (DASK_CASES cases, the three
   laws, no plots) on a Dask LocalCluster of one single-threaded worker process over
-  that on two: both clusters up and warmed by a small study first, the two runs of a
-  round back to back, the median of DASK_ROUNDS rounds' ratios.
+  that on two: per round and worker count a fresh cluster (no other one up), warmed
+  by a small study first; one worker first in even rounds, two in odd ones; the
+  median of DASK_ROUNDS rounds' ratios; ``dask_walls_s`` holds every run's wall time.
   ``dask_peer_speedup_2_workers``: the same for the peer, in the same clusters and
-  rounds: DASK_CASES bare Dask tasks, each a case's computation without the study
-  around it (the nominal case's reference planned, every law's 2 s case study through
-  the compiled loop); ``dask_speedup_vs_peer`` is the ratio of the two.
+  rounds and clusters, right after the study: DASK_CASES bare Dask tasks, each a
+  case's computation without the study around it (every law's 2 s case study through
+  the compiled loop, on the nominal reference planned and the law classes looked up
+  once per worker, as the study does once per worker and belief);
+  ``dask_speedup_vs_peer`` is the ratio of the two.
   ``study_rtf_2_workers``: that study's simulated seconds (every law of every case
   that ran) per wall second on the two workers, the whole study included (the
   belief's reference planned per case, the verdicts, the journal, the summary).
@@ -39,7 +42,7 @@ from mujoco import rollout
 
 from coop_bringup.closed_loop import plan_case_study, run_closed_loop
 from coop_bringup.study import StudyOptions, run_study
-from coop_control.laws import make_law
+from coop_control.laws import available_laws, make_law
 from coop_model import CaseStudyParameters, CooperativeModel
 from coop_sim.simulator import ClosedChainSimulator
 
@@ -52,16 +55,16 @@ ROUNDS = 5
 REPEATS = 3
 NBATCH = 16
 DASK_CASES = 128
-DASK_ROUNDS = 5
+DASK_ROUNDS = 6
 
 
-def _loop(params, reference, law: str, fused: bool):
+def _loop(params, reference, law: str, fused: bool, make=make_law):
     dt = params.control_period
     n_steps = int(round(DURATION / dt))
     simulator = ClosedChainSimulator.assembled(
         CooperativeModel.from_parameters(params, radius=TRUE_RADIUS), params.initial_object_pose)
-    controller = make_law(law, CooperativeModel.from_parameters(params), params.gains,
-                          control_period=dt)
+    controller = make(law, CooperativeModel.from_parameters(params), params.gains,
+                      control_period=dt)
     start = time.perf_counter()
     run = run_closed_loop(simulator, [controller], [(0, 0)], reference, n_steps, dt, params.gains,
                           fused=fused)
@@ -86,41 +89,47 @@ def _mujoco_rollout(model: CooperativeModel, effort: np.ndarray) -> float:
 
 
 def _bare_case(_index: int) -> float:
-    """The Dask peer's task: a case's computation without the study around it (the
-    reference planned, then every law's 2 s case study through the compiled loop)."""
-    params = CaseStudyParameters.defaults()
-    reference = plan_case_study(params, DURATION)
-    return float(sum(_loop(params, reference, law, True)[1].t[-1] for law in LAWS))
+    """The Dask peer's task: a case's computation without the study around it: every
+    law's 2 s case study through the compiled loop, on the nominal reference planned
+    and the law classes looked up once per worker (as a study does once per worker
+    and belief)."""
+    from distributed import get_worker
+    worker = get_worker()
+    if not hasattr(worker, "bench_plan"):
+        params = CaseStudyParameters.defaults()
+        worker.bench_plan = (params, plan_case_study(params, DURATION), available_laws())
+    params, reference, classes = worker.bench_plan
+
+    def make(name, model, gains, control_period):
+        return classes[name](model, gains, control_period=control_period)
+    return float(sum(_loop(params, reference, law, True, make)[1].t[-1] for law in LAWS))
 
 
 def _dask_walls(out: Path) -> dict[str, list[float]]:
     """Wall seconds of the same study, and of the peer (DASK_CASES tasks of
-    :func:`_bare_case`), on one worker and on two, round by round (both clusters up,
-    every run of a round back to back); and the study's simulated seconds."""
+    :func:`_bare_case`), on one worker and on two, round by round: per round and
+    worker count a fresh LocalCluster (only it up), warmed by a small study and a
+    few peer tasks, then the study and the peer back to back; one worker first in
+    even rounds, two in odd ones.  Also the study's simulated seconds."""
     import cloudpickle
     from distributed import Client, LocalCluster
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # bench/ is not on the workers' path
     walls: dict[str, list[float]] = {"study1": [], "study2": [], "peer1": [], "peer2": []}
-    with contextlib.ExitStack() as stack:
-        clusters = [stack.enter_context(LocalCluster(n_workers=n, threads_per_worker=1,
-                                                     processes=True, dashboard_address=":0"))
-                    for n in (1, 2)]
-        clients = [stack.enter_context(Client(c.scheduler_address)) for c in clusters]
-        for i, cluster in enumerate(clusters):                # the workers' kernels loaded
-            run_study(StudyOptions(cases=2 * (i + 1), engine="dask", seed=99,
-                                   scheduler=cluster.scheduler_address),
-                      out / f"warm{i}", plots=False, progress=False)
-        for round_ in range(DASK_ROUNDS):
-            for i, cluster in enumerate(clusters):
+    for round_ in range(DASK_ROUNDS):
+        for workers in ((1, 2) if round_ % 2 == 0 else (2, 1)):
+            with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                              dashboard_address=":0") as cluster, Client(cluster) as client:
+                address = cluster.scheduler_address
+                run_study(StudyOptions(cases=2 * workers, engine="dask", seed=99, scheduler=address),
+                          out / f"warm{round_}-{workers}", plots=False, progress=False)
+                client.gather(client.map(_bare_case, range(2 * workers), pure=False))
                 start = time.perf_counter()
-                result = run_study(StudyOptions(cases=DASK_CASES, engine="dask",
-                                                scheduler=cluster.scheduler_address),
-                                   out / f"study{i}-{round_}", plots=False, progress=False)
-                walls[f"study{i + 1}"].append(time.perf_counter() - start)
-            for i, client in enumerate(clients):
+                result = run_study(StudyOptions(cases=DASK_CASES, engine="dask", scheduler=address),
+                                   out / f"study{round_}-{workers}", plots=False, progress=False)
+                walls[f"study{workers}"].append(time.perf_counter() - start)
                 start = time.perf_counter()
                 client.gather(client.map(_bare_case, range(DASK_CASES), pure=False))
-                walls[f"peer{i + 1}"].append(time.perf_counter() - start)
+                walls[f"peer{workers}"].append(time.perf_counter() - start)
     walls["simulated"] = [sum(row["simulated_s"] or 0.0 for row in result.rows)]
     return walls
 
@@ -161,6 +170,8 @@ def run() -> dict:
     figures["dask_speedup_vs_peer"] = round(figures["dask_speedup_2_workers"]
                                             / figures["dask_peer_speedup_2_workers"], 2)
     figures["dask_cases"] = DASK_CASES
+    figures["dask_walls_s"] = {name: [round(w, 2) for w in walls[name]]
+                               for name in ("study1", "study2", "peer1", "peer2")}
     figures["study_rtf_2_workers"] = round(walls["simulated"][0]
                                            / figures["dask_study_s_2_workers"], 1)
     return figures

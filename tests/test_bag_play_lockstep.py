@@ -31,6 +31,9 @@ from coop_bag.writer import BagWriter
 from coop_model import cdr
 from coop_model.cooperative import JOINT_NAMES
 
+# timing under load (busy cores, a message storm): alone, after the parallel tests
+pytestmark = pytest.mark.alone
+
 DURATION = 0.4
 STATES = 401
 LAWS = ("joint_space", "object_space", "object_space_force")

@@ -78,6 +78,18 @@ def test_per_topic_counts_match_what_was_published(recorded):
         assert counts[topic] == n, topic
 
 
+def test_on_the_wall_clock_a_message_is_logged_when_received_after_it_was_sent(recorded):
+    """Log time: the middleware's receive time; publish time: the publisher's send
+    time (rosbag2's recv_timestamp and send_timestamp), both on the wall clock."""
+    with open(next(recorded.glob("*.mcap")), "rb") as handle:
+        messages = [(c.topic, m) for _, c, m in make_reader(handle).iter_messages()]
+    now = time.time_ns()
+    for topic, message in messages:
+        assert message.publish_time <= message.log_time <= now, topic
+        if topic != "/joint_reference":           # latched: sent before the recorder started
+            assert message.log_time - message.publish_time < 2_000_000_000, topic
+
+
 def test_latched_reference_published_before_start_is_recorded(recorded):
     _counts, decoded, *_ = rosbags_read(recorded)
     (plan,) = decoded["/joint_reference"]

@@ -26,8 +26,49 @@ PER_STEP_TOPICS = ("/joint_states", "/effort_commands", "/object/pose", "/object
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     bag = tmp_path_factory.mktemp("bags") / LAW
+    started = time.time_ns()
     summary = run_in_process(RunOptions(LAW, DURATION, None, None, None, None, bag))
+    summary["wall_ns"] = (started, time.time_ns())
     return bag, summary
+
+
+def _times(bag) -> dict[str, list[tuple[int, int, int]]]:
+    """(log time, publish time, header stamp or clock) per per-step topic, read with the
+    mcap library's own reader and rosbags' deserializer."""
+    from mcap.reader import make_reader
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    found: dict[str, list[tuple[int, int, int]]] = {}
+    with open(next(bag.glob("*.mcap")), "rb") as handle:
+        for schema, channel, message in make_reader(handle).iter_messages(topics=list(PER_STEP_TOPICS)):
+            msg = typestore.deserialize_cdr(message.data, schema.name)
+            stamp = msg.clock if channel.topic == "/clock" else msg.header.stamp
+            found.setdefault(channel.topic, []).append(
+                (message.log_time, message.publish_time, stamp.sec * 10**9 + stamp.nanosec))
+    return found
+
+
+def test_a_state_is_logged_at_its_own_stamp_on_the_simulated_clock(recorded):
+    """Lock-step, use_sim_time: a message is logged at the first /clock tick received
+    at or after it.  joint_states k goes out before /clock k: logged at t_k.  The
+    controller's answer to state k comes after /clock k: at t_{k+1} (t_k for the last
+    one).  The simulator's optional topics of step k leave its worker thread after
+    /clock k, within a few periods."""
+    times = _times(recorded[0])
+    for topic in ("/joint_states", "/clock"):
+        assert [log for log, _, _ in times[topic]] == [stamp for _, _, stamp in times[topic]], topic
+    for topic in ("/effort_commands", "/controller/object_space_error"):
+        assert all(stamp <= log <= stamp + 1_000_000 for log, _, stamp in times[topic]), topic
+    for topic in ("/object/pose", "/object/twist", "/arm1/tip_wrench", "/arm2/tip_wrench",
+                  "/object/internal_wrench"):
+        assert all(stamp <= log <= stamp + 50_000_000 for log, _, stamp in times[topic]), topic
+
+
+def test_the_publish_time_is_the_publishers_wall_clock_send_time(recorded):
+    times, (start, end) = _times(recorded[0]), recorded[1]["wall_ns"]
+    for topic, entries in times.items():
+        published = [publish for _, publish, _ in entries]
+        assert start <= published[0] and published[-1] <= end, topic
+        assert published == sorted(published), topic
 
 
 @pytest.fixture(scope="module")

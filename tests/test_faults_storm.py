@@ -21,6 +21,9 @@ from sensor_msgs.msg import JointState
 from coop_model.cooperative import JOINT_NAMES
 from test_faults_helpers import ProcessGraph
 
+# timing under load (busy cores, a message storm): alone, after the parallel tests
+pytestmark = pytest.mark.alone
+
 GOAL = np.array([0.3, 0.3])        # the parameter file's goal_pose (x, y)
 STORM_S, RATE_HZ = 3.0, 10_000.0
 

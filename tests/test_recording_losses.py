@@ -12,6 +12,7 @@ import sys
 from bisect import bisect_left, bisect_right
 from pathlib import Path
 
+import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -20,6 +21,9 @@ from coop_bag.metadata import LOSSES_RECORD
 from coop_bag.reader import open_bag
 from coop_bringup.processes import stop_processes
 from test_by_hand import check_run, run_by_hand, start
+
+# timing under load (busy cores, a message storm): alone, after the parallel tests
+pytestmark = pytest.mark.alone
 
 STATES = 2001          # 2.0 s of 1 ms steps, and the initial state
 

@@ -1,7 +1,8 @@
 """coop_study on Dask distributed for real (issue 15): a `dask scheduler` and two
 `dask worker` processes on localhost, started from the venv as separate OS processes;
-one worker is killed (SIGKILL) while it runs a case; the study completes with every
-case exactly once and the rows of the local engine, bit for bit, for the same seed."""
+one worker is killed (SIGKILL) while it runs a task (here of two cases); the study
+completes with every case exactly once and the rows of the local engine, bit for bit,
+for the same seed."""
 from __future__ import annotations
 
 import json
@@ -16,6 +17,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from coop_bringup import study_engine
 from coop_bringup.study import StudyOptions, run_study
 
 DASK = Path(sys.executable).with_name("dask")
@@ -91,8 +93,18 @@ def _options(spec: Path, **changes) -> StudyOptions:
     return StudyOptions(**values)
 
 
-def test_a_study_survives_a_killed_worker_and_gives_the_local_engines_rows(cluster, tmp_path):
+def test_a_task_is_a_few_cases_and_every_worker_gets_many_tasks():
+    assert [study_engine.cases_per_task(n, 2) for n in (1, 16, 31, 32, 64, 96, 1024, 10**6)] == \
+        [1, 1, 1, 1, 2, 3, 8, 8]
+    assert study_engine.cases_per_task(1024, 0) == study_engine.cases_per_task(1024, 1) == 8
+    assert study_engine.cases_per_task(1024, 64) == 1
+
+
+def test_a_study_survives_a_killed_worker_and_gives_the_local_engines_rows(cluster, tmp_path,
+                                                                             monkeypatch):
     address, workers = cluster
+    monkeypatch.setattr(study_engine, "TASKS_PER_WORKER", CASES // 4)     # tasks of 2 cases
+    assert study_engine.cases_per_task(CASES, 2) == 2
     spec = tmp_path / "study.yaml"
     spec.write_text(STUDY)
     from distributed import Client
@@ -128,8 +140,9 @@ def test_a_study_survives_a_killed_worker_and_gives_the_local_engines_rows(clust
     # the cluster's workers ran them (the killed one may not have finished any: a cold
     # numba cache can keep its first case compiling until it is killed)
     assert pids <= set(workers)
-    # the cases the killed worker held were run again, on the other one
-    lost = {int(key.rsplit("-", 1)[1]) for key in killed["keys"]}
+    # the cases the killed worker held (a task: two cases from the one in its key) were
+    # run again, on the other one
+    lost = {int(key.rsplit("-", 1)[1]) + i for key in killed["keys"] for i in range(2)}
     by_index = {doc["index"]: doc for doc in journal}
     assert all(int(by_index[i]["worker"].rsplit(":", 1)[1]) != killed["pid"] for i in lost)
 

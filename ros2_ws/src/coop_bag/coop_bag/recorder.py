@@ -7,11 +7,21 @@ writes them to a :class:`~coop_bag.writer.BagWriter` from a background thread.
 - QoS: reliable unless a publisher is best effort; transient local when every
   publisher is (``joint_reference``); deep subscription queues (``queue_depth``) so
   bursts at 1 kHz are buffered in the middleware, not dropped.
-- Log time: the node's clock (simulation time with ``use_sim_time``); publish time:
-  the same (rclpy hands raw subscription callbacks no message info under the events
-  executor, so the publisher's source timestamp is not available here).
-- The callbacks only append to a queue; serialisation to chunks and compression run
-  on the writer thread.  :meth:`Recorder.close` drains the queue and finishes the bag.
+- Taking: no executor callback per message.  Each topic is a
+  :class:`~coop_ros.polled.PolledSubscription`, drained every :data:`POLL_PERIOD` by
+  one timer, with the middleware's receive and source timestamps; the writer thread
+  gets what one drain took as one batch, in the order received (the bag's order:
+  what a lock-step replay sends first among messages of one log time).
+- Log time: the receive time on the node's clock.  On the wall clock that is the
+  middleware's receive timestamp; with ``use_sim_time`` it is the simulated time
+  :class:`~coop_ros.timeline.Timeline` gives it from ``/clock``'s receive times (the
+  Foxglove bridge's rule: the first tick at or after the message, so in lock-step a
+  state is logged at its own stamp, what follows ``/clock`` in a step a period or a
+  few later).  A message waits for that tick up to
+  :data:`TICK_WAIT` s (then it takes the newest).  Publish time: the publisher's
+  source timestamp (wall clock), as rosbag2 stores it.
+- Serialisation to chunks and compression run on the writer thread.
+  :meth:`Recorder.close` takes what is left, drains the queue and finishes the bag.
 - What it missed (:mod:`coop_bag.losses`: stamp gaps on the step grid, the count
   against the simulator's ``steps``, the middleware's message-lost events) goes on
   its ``diagnostics`` (status ``coop_recorder``, every second), into its log, into the
@@ -27,7 +37,6 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -37,6 +46,8 @@ from rclpy.serialization import deserialize_message
 from coop_model import schema
 from coop_model.parameters import ParameterError
 from coop_ros.diagnostics import DiagnosticsMessage, Throttle, heartbeat
+from coop_ros.polled import PolledSubscription, reader_suffix
+from coop_ros.timeline import Timeline, clock_ns
 
 from .checks import DISCOVERY_PERIOD, QUEUE_DEPTH
 from .errors import BagError
@@ -47,11 +58,16 @@ from .schemas import message_class
 from .topics import GRAPH_TOPICS, valid_topic
 from .writer import DEFAULT_CHUNK_SIZE, BagWriter
 
-__all__ = ["Recorder", "NODE_NAME", "SIMULATOR_STATUS"]
+__all__ = ["Recorder", "NODE_NAME", "SIMULATOR_STATUS", "POLL_PERIOD", "TICK_WAIT"]
 
 NODE_NAME = "coop_recorder"
 #: the simulator's diagnostics status, whose ``steps`` the losses are checked against
 SIMULATOR_STATUS = "coop_sim"
+#: wall seconds between two takes of every subscription
+POLL_PERIOD = 0.002
+#: wall seconds a message waits for the ``/clock`` tick that times it (``use_sim_time``)
+TICK_WAIT = 0.2
+CLOCK = "/clock"
 
 
 class Recorder(Node):
@@ -108,13 +124,19 @@ class Recorder(Node):
         self._wanted = wanted
         self._exclude = excluded
         self._depth = int(queue_depth)
-        self._queue: collections.deque = collections.deque()
-        self._subs: dict[str, Any] = {}
+        self._sim_time = bool(use_sim_time)
+        self._queue: collections.deque = collections.deque()    # batches (:meth:`_enqueue`)
+        self._queued = self._dequeued = 0       # messages in, by the taking / writing thread
+        self._subs: dict[str, PolledSubscription] = {}
+        self._timeline = Timeline()
+        self._clock_reader: PolledSubscription | None = None    # /clock when not recorded
+        self._waiting: list[tuple[str, bytes, dict]] = []       # for their /clock tick
+        self._last_tick = time.monotonic()
+        self._lost_check = Throttle(0.1)
         self._channel: dict[str, int] = {}
         self._types: dict[str, str] = {}
         self._reliable: dict[str, bool] = {}
         self._fallback_qos: dict[str, list[dict[str, Any]]] = {}
-        self._received = collections.Counter()
         self._error: BagError | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -126,8 +148,13 @@ class Recorder(Node):
         for topic in GRAPH_TOPICS:
             if self._selected(topic.name):
                 self._subscribe(topic.name, topic.type_name, True, topic.transient_local)
+        if self._sim_time and not self._selected(CLOCK):
+            self._clock_reader = PolledSubscription(self, message_class("rosgraph_msgs/msg/Clock"),
+                                                    CLOCK, recording_qos(False, False, self._depth),
+                                                    reader_suffix(CLOCK))
         self._discover()
         self._discovery_timer = self.create_timer(discovery_period, self._discover)
+        self._poll_timer = self.create_timer(POLL_PERIOD, self._take)
         self._thread = threading.Thread(target=self._write_loop, name="coop_recorder_writer",
                                         daemon=True)
         self._thread.start()
@@ -151,24 +178,13 @@ class Recorder(Node):
         depth = 10 if transient_local else self._depth
         qos = recording_qos(reliable, transient_local, depth)
         self._fallback_qos[name] = [qos_to_dict(qos)]
-        queue_append = self._queue.append
-        now = self.get_clock().now
-
-        def callback(data: bytes) -> None:
-            queue_append((name, data, now().nanoseconds))
-
         old = self._subs.pop(name, None)
         if old is not None:
-            self.destroy_subscription(old)
+            old.destroy()
         self._types[name] = type_name
-        losses = self._losses
-
-        def lost(info) -> None:
-            losses.dds_lost(name, info.total_count_change)
         try:
-            self._subs[name] = self.create_subscription(
-                msg_type, name, callback, qos, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(message_lost=lost))
+            self._subs[name] = PolledSubscription(self, msg_type, name, qos, reader_suffix(name),
+                                                  count_lost=True)
         except Exception as exc:  # noqa: BLE001 - e.g. a type clash in this process
             self.get_logger().warning(f"not recording {name} [{type_name}]: {exc}")
             return
@@ -210,12 +226,53 @@ class Recorder(Node):
             self._channel[name] = channel
         return channel
 
+    # -- taking -------------------------------------------------------------------------
+    def _take(self, final: bool = False) -> None:
+        """Every subscription's new messages to the writer thread as one batch, in the
+        order they were received, with their log and publish times (module
+        docstring); ``final``: the messages still waiting for a tick take the newest."""
+        taken = [(name, sub.take_all()) for name, sub in list(self._subs.items())]
+        if self._lost_check.ready() or final:
+            for name, sub in list(self._subs.items()):
+                lost = sub.lost()
+                if lost:
+                    self._losses.dds_lost(name, lost)
+        if not self._sim_time:
+            self._enqueue([(info["received_timestamp"], name, data, info["received_timestamp"],
+                            info["source_timestamp"]) for name, items in taken for data, info in items])
+            return
+        ticks = self._clock_reader.take_all() if self._clock_reader is not None else \
+            next((items for name, items in taken if name == CLOCK), [])
+        timeline = self._timeline
+        if ticks:
+            timeline.extend([(info["received_timestamp"], clock_ns(data)) for data, info in ticks])
+            self._last_tick = time.monotonic()
+        covered = timeline.received[-1] if timeline.received else None
+        settle = final or time.monotonic() - self._last_tick > TICK_WAIT
+        waiting = self._waiting + [(name, data, info) for name, items in taken for data, info in items]
+        self._waiting, ready = [], []
+        for name, data, info in waiting:
+            received = info["received_timestamp"]
+            if settle or covered is not None and received <= covered:
+                ready.append((received, name, data, timeline.at(received), info["source_timestamp"]))
+            else:                               # its tick has not come yet
+                self._waiting.append((name, data, info))
+        self._enqueue(ready)
+
+    def _enqueue(self, batch: list[tuple[int, str, bytes, int, int]]) -> None:
+        """(received, topic, data, log time, publish time) of each message, to the
+        writer in the order received."""
+        if batch:
+            batch.sort(key=lambda item: item[0])
+            self._queued += len(batch)
+            self._queue.append(batch)
+
     # -- writing ------------------------------------------------------------------------
     def _write_loop(self) -> None:
         queue = self._queue
         while True:
             try:
-                name, data, log_time = queue.popleft()
+                batch = queue.popleft()
             except IndexError:
                 if self._stop.is_set():
                     return
@@ -229,17 +286,22 @@ class Recorder(Node):
                         except BagError as exc:
                             self._fail(exc)
                 continue
+            self._dequeued += len(batch)
             if self._error is not None:
                 continue
             with self._lock:
                 try:
-                    self.writer.write(self._channel_for(name), data, log_time)
+                    channel_for, write = self._channel_for, self.writer.write
+                    for _, name, data, log_time, publish_time in batch:
+                        write(channel_for(name), data, log_time, publish_time)
                 except BagError as exc:
                     self._fail(exc)
                     continue
-            self._losses.message(name, data)
-            if name == "/diagnostics":
-                self._checkpoint(data)
+            message = self._losses.message
+            for _, name, data, _, _ in batch:
+                message(name, data)
+                if name == "/diagnostics":
+                    self._checkpoint(data)
 
     def _checkpoint(self, data: bytes) -> None:
         """The simulator's step count and stamp from its diagnostics (:mod:`coop_bag.losses`)."""
@@ -281,7 +343,7 @@ class Recorder(Node):
     @property
     def pending(self) -> int:
         """Messages received but not yet written."""
-        return len(self._queue)
+        return self._queued - self._dequeued + len(self._waiting)
 
     def message_counts(self) -> dict[str, int]:
         """Messages written per topic so far."""
@@ -305,11 +367,14 @@ class Recorder(Node):
     def close(self) -> dict[str, Any]:
         """Stop subscribing, write what is queued, finish the bag with what it missed;
         returns its metadata."""
-        for sub in list(self._subs.values()):
-            self.destroy_subscription(sub)
-        self._subs.clear()
         self._discovery_timer.cancel()
+        self._poll_timer.cancel()
         self._heartbeat.cancel()
+        self._take(final=True)
+        for sub in [*self._subs.values(), *([self._clock_reader] if self._clock_reader else [])]:
+            sub.destroy()
+        self._subs.clear()
+        self._clock_reader = None
         self._stop.set()
         self._thread.join()
         self._loss_report = report = self._losses.report()

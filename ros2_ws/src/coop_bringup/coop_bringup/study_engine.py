@@ -14,10 +14,14 @@ order; the study keeps them (its journal), so an engine never holds results.
 - ``dask`` (:class:`DaskEngine`): ``--scheduler ADDRESS`` connects to a running
   cluster (``dask scheduler``, ``dask worker ADDRESS``); without one a
   ``LocalCluster`` of ``jobs`` single-threaded worker processes is started for the
-  study and closed after it.  A case is one task, named by the study's key and the
-  case index; a worker lost mid-case has its cases rescheduled by the scheduler on
-  the others (after it killed ``distributed.scheduler.allowed-failures`` + 1 workers,
-  a case is recorded as an ``error``).  The workers must be able to import this
+  study and closed after it.  A task is a run of consecutive cases
+  (:func:`cases_per_task`: a few, so that every worker still gets
+  :data:`TASKS_PER_WORKER` tasks or more; what each task costs the scheduler and the
+  client is then shared), named by the study's key and its first case index; each
+  case's result is handed on as the task's come in.  A worker lost mid-task has its
+  task rescheduled by the scheduler on the others (after it killed
+  ``distributed.scheduler.allowed-failures`` + 1 workers, the task's cases are
+  recorded as ``error``).  The workers must be able to import this
   project (``coop_bringup`` and its packages, the same versions: on this machine,
   the same venv).  Cases are sent with everything they need, files included, so
   workers need no access to the study's files.
@@ -37,11 +41,16 @@ from typing import Callable, Sequence
 from .study_case import CaseResult, CaseTask, error_result, run_case
 
 __all__ = ["ENGINES", "EngineError", "LocalEngine", "DaskEngine", "open_engine",
-           "DASK_CONNECT_TIMEOUT"]
+           "DASK_CONNECT_TIMEOUT", "TASKS_PER_WORKER", "MAX_CASES_PER_TASK", "cases_per_task",
+           "run_cases"]
 
 ENGINES = ("local", "dask")
 #: seconds to wait for a Dask scheduler to answer
 DASK_CONNECT_TIMEOUT = 10.0
+#: Dask tasks per worker, at least (a shorter tail, a lost worker costs less)
+TASKS_PER_WORKER = 16
+#: cases in one Dask task, at most
+MAX_CASES_PER_TASK = 8
 
 Done = Callable[[CaseResult], None]
 
@@ -59,6 +68,17 @@ def _ignore_sigint() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
     except (OSError, AttributeError):   # not Linux: the workers end with their queue
         pass
+
+
+def cases_per_task(cases: int, workers: int) -> int:
+    """Cases in one Dask task: as many as leave every one of ``workers`` at least
+    :data:`TASKS_PER_WORKER` tasks, from 1 to :data:`MAX_CASES_PER_TASK`."""
+    return max(1, min(MAX_CASES_PER_TASK, cases // (max(1, workers) * TASKS_PER_WORKER)))
+
+
+def run_cases(tasks: Sequence[CaseTask]) -> list[CaseResult]:
+    """:func:`~coop_bringup.study_case.run_case` on each of ``tasks`` (one Dask task)."""
+    return [run_case(task) for task in tasks]
 
 
 class LocalEngine:
@@ -198,21 +218,27 @@ class DaskEngine:
         return f"dask at {where}, {workers} worker{'s' if workers != 1 else ''}"
 
     def run(self, tasks: Sequence[CaseTask], done: Done) -> None:
-        """Submit every task and call ``done`` with each result as it arrives."""
+        """Submit the cases in runs of :func:`cases_per_task` and call ``done`` with
+        each result as its task's come in."""
         from distributed import as_completed
         client = self.client
-        futures = {client.submit(run_case, task, key=f"coop-study-{task.context.key[:16]}-"
-                                                     f"{task.index:07d}", pure=False): task
-                   for task in tasks}
+        workers = len(client.scheduler_info().get("workers", {})) or self.jobs
+        size = cases_per_task(len(tasks), workers)
+        batches = [tuple(tasks[i:i + size]) for i in range(0, len(tasks), size)]
+        futures = {client.submit(run_cases, batch, key=f"coop-study-{batch[0].context.key[:16]}-"
+                                                      f"{batch[0].index:07d}", pure=False): batch
+                   for batch in batches}
         try:
             for future in as_completed(list(futures)):
-                task = futures[future]
+                batch = futures[future]
                 try:
-                    result = future.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: a row, not fatal
+                    results = future.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: rows, not fatal
                     text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-                    result = error_result(task, f"dask: {type(exc).__name__}: {text}")
-                done(result)
+                    results = [error_result(task, f"dask: {type(exc).__name__}: {text}")
+                               for task in batch]
+                for result in results:
+                    done(result)
                 future.release()
         except KeyboardInterrupt:
             client.cancel(list(futures))

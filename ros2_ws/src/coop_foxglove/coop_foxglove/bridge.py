@@ -51,12 +51,12 @@ from coop_bag.qos import recording_qos
 from coop_bag.schemas import message_class
 from coop_bag.topics import GRAPH_TOPICS
 from coop_ros.parameters import declare_parameters
-from coop_ros.polled import PolledSubscription
+from coop_ros.polled import PolledSubscription, reader_suffix
 from coop_ros.runtime import run_node
+from coop_ros.timeline import Timeline, clock_ns
 
 from .config import SECTION, BridgeConfig
 from .schemas import MESSAGE_ENCODING, message_schema, service_class, service_schema
-from .timeline import Timeline, clock_ns
 from .values import NotAParameterValue, full_name, parameter_message, split_name, to_foxglove
 
 __all__ = ["FoxgloveBridge", "BridgeError", "node_factory", "main", "SERVICE_TYPES", "RELAY_DEPTH", "REQUEST_TIMEOUT", "UNTHROTTLED"]
@@ -343,7 +343,7 @@ class FoxgloveBridge(Node):
         newest_only = latched or (throttled and not (topic.name == CLOCK and self.config.sim_time))
         topic.reader = PolledSubscription(self, message_class(topic.type_name), topic.name,
                                           recording_qos(reliable, latched, 1 if newest_only else RELAY_DEPTH),
-                                          _suffix(topic.name))
+                                          reader_suffix(topic.name))
         topic.keeps_last, topic.throttled, topic.due = latched, throttled, 0.0
 
     def _update_subscriptions(self) -> None:
@@ -621,11 +621,6 @@ class FoxgloveBridge(Node):
 
 def _hidden(name: str) -> bool:
     return any(part.startswith("_") for part in name.split("/"))
-
-
-def _suffix(topic: str) -> str:
-    """A node-name suffix for a topic's reader (``/scene/markers`` -> ``scene_markers``)."""
-    return "".join(c if c.isalnum() else "_" for c in topic.strip("/")) or "root"
 
 
 def _shown(msg) -> str:

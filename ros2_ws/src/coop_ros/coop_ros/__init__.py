@@ -8,6 +8,8 @@ coop_model, coop_sim, coop_ik and coop_control):
   the executor loop;
 - :mod:`coop_ros.diagnostics`: a refilled DiagnosticArray, a throttle for hot paths;
 - :mod:`coop_ros.polled`: a subscription read on demand instead of by an executor;
+- :mod:`coop_ros.timeline`: log times on the simulated clock from ``/clock``'s
+  receive times (the recorder's and the Foxglove bridge's);
 - :mod:`coop_ros.peer_mode`: the check that the simulator and the controller run the
   same ``mode``.
 """

@@ -4,7 +4,7 @@ from __future__ import annotations
 import rclpy
 from rclpy.node import Node
 
-__all__ = ["PolledSubscription"]
+__all__ = ["PolledSubscription", "reader_suffix"]
 
 
 class PolledSubscription:
@@ -20,10 +20,13 @@ class PolledSubscription:
     (figures: bench/results.json, ``realtime``).
 
     ``topic`` is resolved by ``owner`` (its namespace and remappings apply); the
-    private node is named ``<owner>_<suffix>`` in the owner's namespace.
+    private node is named ``<owner>_<suffix>`` in the owner's namespace.  With
+    ``count_lost``, :meth:`lost` reads the middleware's message-lost status (the
+    event an executor would deliver to a ``message_lost`` callback).
     """
 
-    def __init__(self, owner: Node, msg_type: type, topic: str, qos, suffix: str) -> None:
+    def __init__(self, owner: Node, msg_type: type, topic: str, qos, suffix: str,
+                 count_lost: bool = False) -> None:
         from rclpy.qos import HistoryPolicy
         if qos.history != HistoryPolicy.KEEP_LAST or qos.depth < 1:
             raise ValueError(f"a polled subscription needs KEEP_LAST history with depth >= 1 "
@@ -39,6 +42,14 @@ class PolledSubscription:
                                                             raw=True)
         self.topic = resolved
         self.depth = qos.depth
+        self._lost_event = None
+        if count_lost:
+            from rclpy.event_handler import QoSSubscriptionEventType
+            from rclpy.impl.implementation_singleton import rclpy_implementation
+            parent = self._subscription.handle
+            with parent:
+                self._lost_event = rclpy_implementation.EventHandle(
+                    parent, QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
 
     def take_all(self) -> list[tuple[bytes, dict]]:
         """Every message received since the last call (at most ``depth``), oldest
@@ -53,5 +64,21 @@ class PolledSubscription:
                 taken.append(item)
         return taken
 
+    def lost(self) -> int:
+        """Messages the middleware reported lost since the last call (0 without
+        ``count_lost``)."""
+        if self._lost_event is None:
+            return 0
+        with self._lost_event:
+            return int(self._lost_event.take_event().total_count_change)
+
     def destroy(self) -> None:
+        if self._lost_event is not None:
+            self._lost_event.destroy_when_not_in_use()
+            self._lost_event = None
         self._node.destroy_node()
+
+
+def reader_suffix(topic: str) -> str:
+    """A node-name suffix for a topic's reader (``/scene/markers`` -> ``scene_markers``)."""
+    return "".join(c if c.isalnum() else "_" for c in topic.strip("/")) or "root"
