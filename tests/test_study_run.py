@@ -238,6 +238,8 @@ def _refused(capsys, argv, out):
     (["--limit", "force=10"], "expected METRIC=VALUE with METRIC one of internal_force, "
                               "object_error, peak_tip_force"),
     (["--limit", "internal_force=-1"], "VALUE a finite number > 0"),
+    (["--limit", "internal_force=10", "--limit", "internal_force=20"],
+     "--limit internal_force is given twice (10 and 20): give each metric one limit"),
     (["--scheduler", "tcp://127.0.0.1:8786"], "--scheduler is an address for --engine dask"),
     (["--jobs", "0"], "--jobs: 0 is out of range: worker processes must be an integer in 1..256"),
     (["--study", "no/such.yaml"], "study file no/such.yaml: cannot read it"),
@@ -263,6 +265,44 @@ def test_an_unreachable_scheduler_is_one_line_and_writes_nothing(tmp_path, capsy
     line = _refused(capsys, ["--out", str(tmp_path / "out"), "--engine", "dask", "--scheduler",
                              "tcp://127.0.0.1:9"], tmp_path / "out")
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in line
+
+
+@pytest.mark.parametrize("answer", [b"HTTP/1.1 400 Bad Request\r\n\r\n", None],
+                         ids=["an_http_server", "a_silent_server"])
+def test_a_service_that_is_no_dask_scheduler_is_one_line_and_writes_nothing(
+        tmp_path, capsys, monkeypatch, answer):
+    """Another service's port given as --scheduler (a web server, a dashboard that never
+    answers as a scheduler): one line within the connect timeout, nothing written."""
+    import socket
+    import threading
+    monkeypatch.setattr(study_engine, "DASK_CONNECT_TIMEOUT", 1.0)
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    held = []
+
+    def serve() -> None:
+        while True:
+            try:
+                connection, _ = server.accept()
+            except OSError:
+                return
+            held.append(connection)
+            if answer is not None:
+                connection.recv(65536)
+                connection.sendall(answer)
+    threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    started = time.monotonic()
+    try:
+        line = _refused(capsys, ["--out", str(tmp_path / "out"), "--engine", "dask",
+                                 "--scheduler", address], tmp_path / "out")
+    finally:
+        server.close()
+        for connection in held:
+            connection.close()
+    assert f"cannot reach the Dask scheduler at {address}" in line
+    assert time.monotonic() - started < 20
 
 
 def test_a_directory_no_study_wrote_is_refused_and_left_untouched(tmp_path, capsys, study_yaml):

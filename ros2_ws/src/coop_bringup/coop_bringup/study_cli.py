@@ -103,9 +103,12 @@ def _options(args: argparse.Namespace) -> StudyOptions:
     if args.laws is not None and not _names(args.laws):
         from coop_control.laws import available_laws
         raise StudyError(f"--laws: no laws given; known laws: {', '.join(sorted(available_laws()))}")
-    limits = dict(DEFAULT_LIMITS)
+    limits, given = dict(DEFAULT_LIMITS), {}
     for name, value in args.limit or ():
-        limits[name] = value
+        if name in given and given[name] != value:
+            raise StudyError(f"--limit {name} is given twice ({given[name]:g} and {value:g}): "
+                             f"give each metric one limit")
+        given[name] = limits[name] = value
     return StudyOptions(study_file=args.study, params_file=args.params, cases=args.cases,
                         sampler=args.sampler, seed=args.seed,
                         laws=() if args.laws is None else _names(args.laws),

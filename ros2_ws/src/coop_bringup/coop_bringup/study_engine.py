@@ -34,6 +34,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Sequence
@@ -51,6 +52,8 @@ DASK_CONNECT_TIMEOUT = 10.0
 TASKS_PER_WORKER = 16
 #: cases in one Dask task, at most
 MAX_CASES_PER_TASK = 8
+#: seconds without a worker before the study says it is waiting for one
+WORKERLESS_WARNING = 5.0
 
 Done = Callable[[CaseResult], None]
 
@@ -68,6 +71,27 @@ def _ignore_sigint() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
     except (OSError, AttributeError):   # not Linux: the workers end with their queue
         pass
+
+
+def _connect(client_class, address: str):
+    """A Client of the scheduler at ``address``, or TimeoutError after
+    DASK_CONNECT_TIMEOUT (+ 5 s): a service that accepts the connection but never
+    answers as a scheduler (a dashboard's port) would otherwise hang it for good."""
+    made: dict = {}
+
+    def connect() -> None:
+        try:
+            made["client"] = client_class(address, timeout=DASK_CONNECT_TIMEOUT)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            made["error"] = exc
+    thread = threading.Thread(target=connect, name="coop_study_connect", daemon=True)
+    thread.start()
+    thread.join(DASK_CONNECT_TIMEOUT + 5.0)
+    if thread.is_alive():
+        raise TimeoutError("no Dask scheduler answered there (is it another service's port?)")
+    if "error" in made:
+        raise made["error"]
+    return made["client"]
 
 
 def cases_per_task(cases: int, workers: int) -> int:
@@ -176,7 +200,7 @@ class DaskEngine:
             raise EngineError(f"--engine dask needs the 'distributed' package ({exc})") from None
         try:
             if self.scheduler:
-                self.client = Client(self.scheduler, timeout=DASK_CONNECT_TIMEOUT)
+                self.client = _connect(Client, self.scheduler)
             else:
                 # the workers start with SIGINT ignored (and keep it so): a Ctrl-C at the
                 # terminal stops the study, which closes the cluster, not each worker
@@ -191,7 +215,9 @@ class DaskEngine:
                     if main:
                         signal.signal(signal.SIGINT, previous)
                 self.client = Client(self.cluster)
-        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        except (OSError, TimeoutError, ValueError, TypeError, MemoryError, RuntimeError) as exc:
+            # MemoryError: a service that is not a Dask scheduler (an HTTP server's
+            # answer read as a message length)
             self.__exit__()
             where = f"the Dask scheduler at {self.scheduler}" if self.scheduler else \
                 "a local Dask cluster"
@@ -228,6 +254,10 @@ class DaskEngine:
         futures = {client.submit(run_cases, batch, key=f"coop-study-{batch[0].context.key[:16]}-"
                                                       f"{batch[0].index:07d}", pure=False): batch
                    for batch in batches}
+        watch = threading.Event()
+        watcher = threading.Thread(target=self._watch_workers, args=(watch,),
+                                   name="coop_study_workers", daemon=True)
+        watcher.start()
         try:
             for future in as_completed(list(futures)):
                 batch = futures[future]
@@ -243,6 +273,29 @@ class DaskEngine:
         except KeyboardInterrupt:
             client.cancel(list(futures))
             raise
+        finally:
+            watch.set()
+            watcher.join()
+
+    def _watch_workers(self, stop: threading.Event) -> None:
+        """Say so on stderr, once each time, when the cluster has had no worker for
+        WORKERLESS_WARNING s (the study waits for one)."""
+        since, told = None, False
+        while not stop.wait(1.0):
+            try:
+                workers = self.client.scheduler_info().get("workers", {})
+            except Exception:  # noqa: BLE001 - the client closing: nothing to say
+                return
+            if workers:
+                since, told = None, False
+                continue
+            since = since if since is not None else time.monotonic()
+            if not told and time.monotonic() - since >= WORKERLESS_WARNING:
+                told = True
+                where = self.scheduler or "the local cluster"
+                print(f"coop_study: {where} has had no worker for {WORKERLESS_WARNING:g} s; the "
+                      f"study waits for one (start `dask worker {where} --nthreads 1`, or "
+                      f"Ctrl-C: the finished cases are kept)", file=sys.stderr, flush=True)
 
 
 def open_engine(kind: str, jobs: int, scheduler: str | None = None):
