@@ -168,7 +168,7 @@ def judge(facts: RunFacts, thresholds: VerdictThresholds = VerdictThresholds()) 
                                          f"fallback (limit {thresholds.max_missed_commands})"))
     if facts.saturation_steps > thresholds.max_saturation_steps:
         found.append(("saturated", f"{facts.saturation_steps} steps asked for more than the "
-                                   f"effort limit (limit {thresholds.max_saturation_steps})"))
+                                   f"effort limit ({thresholds.max_saturation_steps} allowed)"))
     if error is None:
         found.append(("unsettled", "no object pose was recorded"))
     elif finite_error:
