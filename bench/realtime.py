@@ -1,4 +1,4 @@
-"""Real-time benchmark: one OS process per node, real-time mode, 3 rounds of 10 s.
+"""Real-time benchmark: one OS process per node, and composed, real-time mode, 3 rounds of 10 s.
 
 The simulator steps on its 1 kHz wall-clock timer with the newest command; the
 controller answers each state as it arrives.  Measured here, by a separate listener
@@ -23,7 +23,15 @@ controller at ``thread_priority`` 50, ``lock_memory`` and ``cpu_affinity`` (simu
 core 0, controller on core 1; ``LOOP_SETTINGS``), measured in the same rounds as the
 default graph and the peer, the two graphs' order alternating from round to round.
 ``rt_applied`` is what the two processes' spinning threads ran with, read from /proc
-during the window.  ``python bench/realtime.py [--rounds N]`` prints the figures as JSON.
+during the window.
+
+The composed variant (``composed_*``): the simulator and the controller in one
+``coop_host`` process (one thread spins both, default settings), the IK in its own,
+measured the same way in the same rounds; its command period p99 is set against the
+bare 1 kHz timer's p99 of the same round (``composed_period_p99_over_timer_ms``, the
+bare timer now measured in every round), and against the bare peer's 1 kHz timer
+messages received by this listener in the same round, the same path as our commands
+(``composed_period_p99_over_listener_timer_ms``; ``bare_timer_listener_period_*``).  ``python bench/realtime.py [--rounds N]`` prints the figures as JSON.
 """
 from __future__ import annotations
 
@@ -77,15 +85,20 @@ def run(rounds_wanted: int = ROUNDS) -> dict:
     """ROUNDS rounds of (our graph for DURATION, the same with LOOP_SETTINGS, the bare
     peer for DURATION), each figure the median over the rounds (the machine's speed
     drifts between runs; each round pairs ours with the peer measured right after it)."""
-    rounds, tuned = [], []
+    rounds, tuned, composed, timers = [], [], [], []
     for index in range(rounds_wanted):
         if index % 2 == 0:
-            ours, rt = _our_graph(), _our_graph(LOOP_SETTINGS)
+            ours, rt, host = _our_graph(), _our_graph(LOOP_SETTINGS), _our_graph(composed=True)
         else:
-            rt, ours = _our_graph(LOOP_SETTINGS), _our_graph()
+            host, rt, ours = _our_graph(composed=True), _our_graph(LOOP_SETTINGS), _our_graph()
         bare = _bare_peer()
         rounds.append((ours, bare))
         tuned.append((rt, bare))
+        composed.append(host)
+        context = Context()
+        rclpy.init(context=context)
+        timers.append(_percentiles(_bare_timer(context)))
+        rclpy.try_shutdown(context=context)
     out: dict = {}
     for key in rounds[0][0]:
         if key != "applied":
@@ -108,10 +121,22 @@ def run(rounds_wanted: int = ROUNDS) -> dict:
     out["rt_settings"] = {node: " ".join(values) for node, values in LOOP_SETTINGS.items()}
     out["rt_applied"] = tuned[-1][0]["applied"]
     out["rounds"] = rounds_wanted
-    context = Context()
-    rclpy.init(context=context)
-    out.update({f"bare_timer_period_{k}": v for k, v in _percentiles(_bare_timer(context)).items()})
-    rclpy.try_shutdown(context=context)
+    for key in timers[0]:
+        out[f"bare_timer_period_{key}"] = _median([timer[key] for timer in timers])
+    out["bare_timer_period_p99_ms_rounds"] = [timer["p99_ms"] for timer in timers]
+    # composed: simulator and controller in one coop_host process
+    out["composed_fresh_fraction"] = _median([host["fresh_command_fraction"] for host in composed])
+    out["composed_fresh_fraction_rounds"] = [host["fresh_command_fraction"] for host in composed]
+    out["composed_period_p99_ms"] = _median([host["period_p99_ms"] for host in composed])
+    out["composed_period_p99_ms_rounds"] = [host["period_p99_ms"] for host in composed]
+    out["composed_period_p99_over_timer_ms"] = _median(
+        [round(host["period_p99_ms"] - timer["p99_ms"], 4) for host, timer in zip(composed, timers)])
+    out["composed_period_p99_over_listener_timer_ms"] = _median(
+        [round(host["period_p99_ms"] - bare["bare_timer_listener_period_p99_ms"], 4)
+         for host, (_, bare) in zip(composed, rounds)])
+    for key in ("period_p50_ms", "period_max_ms", "missed_commands", "sim_step_rate_hz",
+                "command_round_trip_us_p50", "command_round_trip_us_p99"):
+        out[f"composed_{key}"] = _median([host[key] for host in composed])
     return out
 
 
@@ -120,20 +145,24 @@ def _median(values: list) -> float | int:
     return int(median) if all(isinstance(v, int) for v in values) else round(median, 6)
 
 
-def _our_graph(settings: dict[str, list[str]] | None = None) -> dict:
+def _our_graph(settings: dict[str, list[str]] | None = None, composed: bool = False) -> dict:
     """One run of the real-time graph; ``settings``: extra -p assignments of the
-    simulator and the controller (LOOP_SETTINGS)."""
+    simulator and the controller (LOOP_SETTINGS); ``composed``: the two in one
+    ``coop_host`` process (the IK in its own)."""
     bindir = Path(sys.executable).parent
     common = ["-p", "use_sim_time:=false"]
     extra = {node: [a for value in (settings or {}).get(node, []) for a in ("-p", value)]
              for node in ("sim", "controller")}
-    commands = [
-        [str(bindir / "sim_node"), "--ros-args", "-p", "mode:=real_time", "-p", "autostart:=false",
-         "-p", f"duration:={DURATION + 3.0}", *common, *extra["sim"]],
-        [str(bindir / "ik_node"), "--ros-args", "-p", "start_delay:=3.0", *common],
-        [str(bindir / "controller_node"), "--ros-args", "-p", "mode:=real_time",
-         "-p", "control_law:=object_space", *common, *extra["controller"]],
-    ]
+    sim = ["-p", "mode:=real_time", "-p", "autostart:=false", "-p", f"duration:={DURATION + 3.0}"]
+    controller = ["-p", "mode:=real_time", "-p", "control_law:=object_space"]
+    ik = [str(bindir / "ik_node"), "--ros-args", "-p", "start_delay:=3.0", *common]
+    if composed:
+        commands = [[str(bindir / "coop_host"), "sim", "controller", "--ros-args", *sim,
+                     *controller, *common], ik]
+    else:
+        commands = [[str(bindir / "sim_node"), "--ros-args", *sim, *common, *extra["sim"]], ik,
+                    [str(bindir / "controller_node"), "--ros-args", *controller, *common,
+                     *extra["controller"]]]
     context = Context()
     rclpy.init(context=context)
     listener = Node("bench_realtime_listener", context=context)
@@ -184,7 +213,7 @@ def _our_graph(settings: dict[str, list[str]] | None = None) -> dict:
         measured = list(arrivals)
         # what the spinning threads (each process's main thread) ran with
         applied = {"sim": describe_thread(processes[0].pid),
-                   "controller": describe_thread(processes[2].pid)}
+                   "controller": describe_thread(processes[-1 if composed else 2].pid)}
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
             spin()
@@ -212,21 +241,44 @@ def _our_graph(settings: dict[str, list[str]] | None = None) -> dict:
 
 
 def _bare_peer() -> dict:
-    """bench/bare_peer.py as two processes for DURATION (+ 1 s of warm-up)."""
+    """bench/bare_peer.py as two processes for DURATION (+ 1 s of warm-up); meanwhile
+    this process listens to the ping's 1 kHz timer messages as it listens to our
+    commands (DDS receive stamps, a polled subscription): ``bare_timer_listener_period_*``,
+    the platform's period jitter along the path our composed graph's is measured on."""
     script = str(Path(__file__).with_name("bare_peer.py"))
     seconds = str(DURATION + 1.0)
+    context = Context()
+    rclpy.init(context=context)
+    listener = Node("bench_bare_listener", context=context)
+    executor = make_executor(context)
+    executor.add_node(listener)
+    inbox = PolledSubscription(listener, JointState, "bare_ping", QoSProfile(
+        depth=1000, reliability=ReliabilityPolicy.RELIABLE), "pings")
+    arrivals: list[int] = []
     echo = subprocess.Popen([sys.executable, script, "echo", str(DURATION + 3.0)],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
     try:
         time.sleep(1.0)
-        ping = subprocess.run([sys.executable, script, "ping", seconds], stdin=subprocess.DEVNULL,
-                              capture_output=True, text=True, timeout=DURATION + 60, check=True)
+        ping = subprocess.Popen([sys.executable, script, "ping", seconds], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, text=True)
+        while ping.poll() is None:
+            executor.spin_once(timeout_sec=0.02)
+            arrivals.extend(info["received_timestamp"] for _, info in inbox.take_all())
+        out, _ = ping.communicate(timeout=DURATION + 60)
+        if ping.returncode != 0:
+            raise RuntimeError(f"bare_peer.py ping exited with {ping.returncode}")
     finally:
         try:
             echo.wait(timeout=30)           # it stops on its own after DURATION + 3 s
         except subprocess.TimeoutExpired:
             echo.kill()
-    return json.loads(ping.stdout.strip().splitlines()[-1])
+        executor.remove_node(listener)
+        listener.destroy_node()
+        rclpy.try_shutdown(context=context)
+    figures = json.loads(out.strip().splitlines()[-1])
+    periods = np.diff(arrivals[1000:]) * 1e-6          # as bare_peer.py: skip the warm-up
+    figures.update({f"bare_timer_listener_period_{k}": v for k, v in _percentiles(periods).items()})
+    return figures
 
 
 if __name__ == "__main__":

@@ -168,8 +168,8 @@ def test_apply_changes_the_calling_thread_only_and_locks_the_process_memory():
 def test_a_node_process_runs_its_spinning_thread_with_the_settings_and_dds_threads_without(tmp_path, exe):
     log = tmp_path / "node.log"
     args = ["-p", "mode:=real_time", "-p", "use_sim_time:=false", *SETTINGS]
-    if exe == "sim_node":
-        args += ["-p", "duration:=3.0"]
+    if exe == "sim_node":      # alone: it steps on its fallback rather than wait for a controller
+        args += ["-p", "duration:=3.0", "-p", "wait_for_controller:=false"]
     with log.open("w") as err:
         process = subprocess.Popen([str(VENV_BIN / exe), "--ros-args", *args], stdin=subprocess.DEVNULL,
                                    stdout=subprocess.DEVNULL, stderr=err, env=ENV)
@@ -211,7 +211,7 @@ UNPRIVILEGED = textwrap.dedent("""
 def test_settings_not_permitted_are_one_warning_each_and_the_node_runs():
     result = subprocess.run([sys.executable, "-c", UNPRIVILEGED, str(VENV_BIN / "sim_node"), "--ros-args",
                              "-p", "mode:=real_time", "-p", "use_sim_time:=false", "-p", "duration:=0.5",
-                             *SETTINGS], capture_output=True, text=True, timeout=120, env=ENV)
+                             "-p", "wait_for_controller:=false", *SETTINGS], capture_output=True, text=True, timeout=120, env=ENV)
     assert result.returncode == 0, result.stderr
     warnings = [line for line in result.stderr.splitlines() if "[WARN]" in line]
     assert len(warnings) == 2, result.stderr

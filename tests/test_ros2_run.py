@@ -24,7 +24,8 @@ VENV_BIN = Path(sys.executable).parent
 PACKAGES = ("coop_model", "coop_ros", "coop_sim", "coop_ik", "coop_control", "coop_bag", "coop_bringup",
             "coop_foxglove")
 EXECUTABLES = [("coop_sim", "sim_node"), ("coop_ik", "ik_node"), ("coop_control", "controller_node"),
-               ("coop_bag", "coop_bag"), ("coop_bringup", "case_study"), ("coop_foxglove", "foxglove_bridge")]
+               ("coop_bag", "coop_bag"), ("coop_bringup", "case_study"), ("coop_bringup", "coop_host"),
+               ("coop_foxglove", "foxglove_bridge")]
 #: Per executable: its node name, topics it publishes and topics it subscribes
 #: (docs/architecture.md §3).
 NODE_TOPICS = {

@@ -24,6 +24,7 @@ setup(
             'case_study = coop_bringup.case_study:main',
             'coop_sweep = coop_bringup.sweep_cli:main',
             'coop_study = coop_bringup.study_cli:main',
+            'coop_host = coop_bringup.host:main',
         ],
     },
 )

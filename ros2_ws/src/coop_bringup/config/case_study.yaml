@@ -63,7 +63,7 @@ coop_sim:
     duration: 0.0
     # start stepping at once (false: wait for ~/start)
     autostart: true
-    # lock-step: before its first command, wait for a controller (on effort_commands, holding a joint_reference) instead of stepping on the fallback
+    # before its first command, wait for a controller (on effort_commands, holding a joint_reference) instead of stepping on the fallback (in real time too: the first state goes out once it is there)
     wait_for_controller: true
     # joint_state: stamped sensor_msgs/JointState on effort_commands; group: ros2_control's Float64MultiArray on group_command_topic (real_time only: it carries no stamp)
     command_interface: joint_state

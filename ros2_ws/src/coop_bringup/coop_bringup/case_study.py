@@ -2,14 +2,16 @@
 
     case_study run --law object_space [--switch-at 1.0 --switch-to joint_space]
                    [--duration 2.0] [--true-radius 0.105] [--params FILE ...]
-                   [--processes] [--record DIR] [--foxglove]
+                   [--mode real_time] [--processes] [--record DIR] [--foxglove]
     case_study all --bags bags [--force]   # the main job: both laws, recorded, analysed, animated
     case_study sweep --out bags/sweep      # radius errors x gain scales x laws (coop_sweep)
     case_study modes [--laws ...] [--gain-scales 0.5 1 2] [--json OUT]   # the loop linearized at the goal
 
 ``run`` starts the simulator, IK and controller (by default all in this process on
 an events executor; ``--processes``: one OS process per node, as ``ros2 run`` would),
-runs the lock-step task and judges it (:mod:`coop_model.verdict`): it exits with 0
+runs the task (lock-step, or ``--mode real_time``: the simulator on its 1 kHz
+wall-clock timer, the IK and controller on the wall clock, the motion starting with
+the run) and judges it (:mod:`coop_model.verdict`): it exits with 0
 when the run passed (complete, finite, every command answered, no saturation, the
 object settled at its reference), 2 when it ran but failed its verdict or could not
 run, 1 on bad input.  ``all`` records each law's bag into ``--bags``, analyses them
@@ -30,7 +32,7 @@ from coop_bag import outputs
 from coop_model.parameters import ParameterError
 from coop_model.verdict import Verdict, add_threshold_arguments, thresholds_from_arguments
 
-from .run_options import RunOptions
+from .run_options import MODES, RunOptions
 from .runs import run_in_process, run_in_processes, stop_on_signals
 
 __all__ = ["main", "RunOptions", "run_in_process", "run_in_processes"]
@@ -91,6 +93,11 @@ def _common(parser: argparse.ArgumentParser) -> None:
                         help="a ROS 2 parameter file over the shipped parameters (repeat to layer "
                              "several: later files win)")
     parser.add_argument("--processes", action="store_true", help="one OS process per node")
+    parser.add_argument("--mode", choices=MODES, default="lock_step",
+                        help="lock_step (default): the simulator owns time and waits for each "
+                             "answer; real_time: it steps on a 1 kHz wall-clock timer with the "
+                             "newest command, the nodes composed in this process (or one process "
+                             "each with --processes)")
     add_threshold_arguments(parser)
 
 
@@ -108,7 +115,7 @@ def _plan_all(args: argparse.Namespace) -> list[tuple[RunOptions, Path]]:
     for law in args.laws:
         final = outputs.child_path(out, law, "law")
         options = RunOptions(law, args.duration, args.true_radius, args.params, None, None, final,
-                             thresholds)
+                             thresholds, args.mode, args.processes)
         outputs.check_replaceable(final, args.force)
         plans.append((options, final))
     outputs.check_results_directory(out, args.force)
@@ -160,7 +167,8 @@ def _run_all(args: argparse.Namespace) -> int:
 
 def _run_one(args: argparse.Namespace) -> int:
     options = RunOptions(args.law, args.duration, args.true_radius, args.params,
-                         args.switch_at, args.switch_to, args.record, thresholds_from_arguments(args))
+                         args.switch_at, args.switch_to, args.record, thresholds_from_arguments(args),
+                         args.mode, args.processes)
     if options.record is not None:
         outputs.check_new_directory(options.record, "--record")
     summary = (run_in_processes if args.processes else run_in_process)(options, foxglove=args.foxglove)

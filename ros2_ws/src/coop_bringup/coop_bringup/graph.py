@@ -121,8 +121,9 @@ class InProcessGraph:
     def run(self, switches: Iterable[tuple[float, str]] = (), timeout: float = 600.0,
             progress: Callable[[float], None] | None = None, startup_timeout: float = 30.0,
             emergency_stop_at: tuple[float, float] | None = None) -> None:
-        """Start the simulator once the graph is discovered; run until it finishes, at
-        ``duration`` or at a divergence (then ``self.sim_node.diverged`` is true).
+        """Start the simulator once the graph is discovered (in real time, when the
+        reference's motion starts); run until it finishes, at ``duration`` or at a
+        divergence (then ``self.sim_node.diverged`` is true).
 
         ``switches``: (time, law) pairs; ``emergency_stop_at``: (on, off) times of
         :meth:`SimNode.emergency_stop` and :meth:`SimNode.release`; both applied as
@@ -136,7 +137,14 @@ class InProcessGraph:
             on, off = emergency_stop_at
             due += [(on, self.sim_node.emergency_stop), (off, self.sim_node.release)]
         due.sort(key=lambda item: item[0])
+        if self.sim.get("mode") == "real_time" and self.controller_node is not None:
+            # the reference's motion starts with the run (RunOptions' REAL_TIME_LEAD)
+            motion_ns = self.controller_node.core.reference.t0_ns
+            self.spin_until(lambda: time.time_ns() >= motion_ns, startup_timeout,
+                            "waiting for the reference's start")
         self.sim_node.start()
+        #: when the simulator started (monotonic s): the run's wall time counts from here
+        self.started = time.monotonic()
         deadline = time.monotonic() + timeout
         last_report = 0.0
         while not self.sim_node.finished:

@@ -15,9 +15,16 @@ from coop_model.parameters import (CaseStudyParameters, ParameterError, check_pa
                                    load_parameter_file)
 from coop_model.verdict import RunFacts, Verdict, VerdictThresholds, judge
 
-__all__ = ["NODES", "RunOptions", "reference_sample", "run_verdict"]
+__all__ = ["NODES", "MODES", "REAL_TIME_LEAD", "RunOptions", "reference_sample",
+           "reference_start_ns", "run_verdict"]
 
 NODES = ("coop_sim", "coop_ik", "coop_controller")
+#: how the graph runs: the simulator owns time, or steps on a 1 kHz wall-clock timer
+MODES = ("lock_step", "real_time")
+#: real time: the IK's motion starts this long [s] after its plan is out (in this
+#: process, one process per node: the IK's process is started once the others are up),
+#: and the runner starts the simulator then, so that the motion starts with the run
+REAL_TIME_LEAD = {False: 0.5, True: 1.0}
 
 
 def _finite(value: float, option: str, low: float, high: float, *, strict_low: bool = True) -> float:
@@ -34,7 +41,8 @@ class RunOptions:
     def __init__(self, law: str, duration: float, true_radius: float | None,
                  params: Path | Sequence[Path] | None,
                  switch_at: float | None, switch_to: str | None, record: Path | None,
-                 thresholds: VerdictThresholds = VerdictThresholds()) -> None:
+                 thresholds: VerdictThresholds = VerdictThresholds(), mode: str = "lock_step",
+                 processes: bool = False) -> None:
         from coop_control.laws import available_laws
         from coop_ros.parameters import check_values
         laws = available_laws()
@@ -42,6 +50,8 @@ class RunOptions:
             if name is not None and name not in laws:
                 raise ParameterError(f"unknown law {name!r}; known: {', '.join(sorted(laws))}")
         _finite(duration, "--duration", 0.0, 1e6)
+        if mode not in MODES:
+            raise ParameterError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
         if (switch_at is None) != (switch_to is None):
             raise ParameterError("--switch-at and --switch-to go together")
         if switch_at is not None:
@@ -86,9 +96,22 @@ class RunOptions:
         self.law, self.duration, self.switch_at, self.switch_to = law, duration, switch_at, switch_to
         self.record = Path(record) if record else None
         self.thresholds = thresholds
-        self.sim = {"duration": duration, **({"true_radius": true_radius} if true_radius else {})}
-        self.ik = {"motion_hold": max(0.0, duration - motion)}
-        self.controller = {"control_law": law}
+        #: lock_step or real_time (MODES); one process per node or all in this one
+        self.mode, self.processes = mode, processes
+        real_time = mode == "real_time"
+        self.sim = {"duration": duration, "mode": mode,
+                    **({"true_radius": true_radius} if true_radius else {}),
+                    # real time: the runner starts the simulator once the controller holds
+                    # the reference, when the motion starts; the simulator must not wait more
+                    **({"wait_for_controller": False} if real_time else {})}
+        # in real time every node is on the wall clock: the IK plans on it
+        self.ik = {"motion_hold": max(0.0, duration - motion),
+                   **({"use_sim_time": False} if real_time else {})}
+        if real_time:
+            self.ik["start_delay"] = self.values["coop_ik"]["start_delay"] + REAL_TIME_LEAD[processes]
+        self.controller = {"control_law": law, "mode": mode}
+        if real_time:         # the bridge's log times: wall-clock receive times
+            self.foxglove.setdefault("sim_time", False)
 
     def _check_reference(self, duration: float) -> None:
         """Plan the IK's reference now (ROS-free, as the IK node will) and check it as the
@@ -144,19 +167,29 @@ class RunOptions:
         return {**self.file_values[node], **extra}
 
 
+def _offsets_ns(msg: Any) -> list[int]:
+    return [p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec for p in msg.points]
+
+
+def reference_start_ns(msg: Any) -> int:
+    """t0 of a ``joint_reference`` message: its first point's time [ns]."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + _offsets_ns(msg)[0]
+
+
 def reference_sample(msg: Any, stamp_ns: int) -> np.ndarray:
     """q_d of a ``joint_reference`` message for a state stamped ``stamp_ns``: the
     controller's rule (the sample round((t - t0) / dt), held outside the plan)."""
-    offsets = [p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec for p in msg.points]
-    t0 = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + offsets[0]
+    offsets = _offsets_ns(msg)
+    t0 = reference_start_ns(msg)
     dt = (offsets[1] - offsets[0]) if len(offsets) > 1 else 1
     k = min(max(int(round((stamp_ns - t0) / dt)), 0), len(offsets) - 1)
     return np.array(msg.points[k].positions, dtype=float)
 
 
 def run_verdict(options: RunOptions, summary: dict[str, Any], reference: Any | None) -> Verdict:
-    """Judge a finished run from the simulator's final report (``summary``) and the
-    IK's reference: the object error is the final one, x_d(t_end) - x(t_end), x_d the
+    """Judge a finished run from the simulator's final report (``summary``, its final
+    state's stamp ``stamp_ns``: simulated time in lock-step, the wall clock in real
+    time) and the IK's reference: the object error is the final one, x_d(t_end) - x(t_end), x_d the
     nominal kinematics of the reference (as ``coop_bag analyze`` takes it, which
     judges a bag by the mean over its last 0.2 s instead)."""
     from coop_bag.analysis import desired_object_pose
@@ -165,7 +198,7 @@ def run_verdict(options: RunOptions, summary: dict[str, Any], reference: Any | N
     pose = summary.get("object_pose")
     error = None
     if pose is not None and reference is not None and reference.points:
-        q_d = reference_sample(reference, int(round(summary["simulated_s"] * 1e9)))
+        q_d = reference_sample(reference, summary["stamp_ns"])
         desired = desired_object_pose(q_d[None, :], CooperativeModel.from_parameters(options.nominal))[0]
         error = desired - np.asarray(pose, dtype=float)
         error[2] = wrap_angle(float(error[2]))

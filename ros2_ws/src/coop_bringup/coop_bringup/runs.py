@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .processes import stop_processes
-from .run_options import RunOptions, run_verdict
+from .run_options import RunOptions, reference_start_ns, run_verdict
 
 __all__ = ["run_in_process", "run_in_processes", "stop_on_signals", "STOP", "STALL_TIMEOUT"]
 
@@ -82,7 +82,7 @@ def _sim_summary(sim_node: Any, wall: float) -> dict[str, Any]:
             "saturation_steps": sim_node.saturation_steps,
             "diverged": sim_node.diverged,
             "object_pose": sim_node.simulator.state.object_pose.tolist(),
-            "simulated_s": sim_node.simulator.t, "wall_s": wall}
+            "simulated_s": sim_node.simulator.t, "stamp_ns": sim_node.state_stamp_ns, "wall_s": wall}
 
 
 def run_in_process(options: RunOptions, record: Path | None = None,
@@ -99,7 +99,8 @@ def run_in_process(options: RunOptions, record: Path | None = None,
     def recorder(context):
         from coop_bag.recorder import Recorder
         recorders.append(Recorder(record, law=options.law, custom_data=options.recorded_data(),
-                                  parameters_yaml=options.parameters_yaml(), use_sim_time=True,
+                                  parameters_yaml=options.parameters_yaml(),
+                                  use_sim_time=options.mode == "lock_step",
                                   context=context))
         return recorders[-1]
 
@@ -120,9 +121,8 @@ def run_in_process(options: RunOptions, record: Path | None = None,
                            extra_nodes=[reference_listener] + ([recorder] if record else [])
                            + ([bridge] if foxglove else []))
     try:
-        started = time.monotonic()
         graph.run(options.switches, progress=_progress(options.duration, options.label))
-        summary = _sim_summary(graph.sim_node, time.monotonic() - started)
+        summary = _sim_summary(graph.sim_node, time.monotonic() - graph.started)
         for rec in recorders:
             rec.close()
             if rec.error is not None:
@@ -196,6 +196,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None,
     node.create_subscription(Clock, "clock", lambda m: clock.__setitem__(
         "t", m.clock.sec + 1e-9 * m.clock.nanosec), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     simulator: dict[str, str] = {}      # the simulator's latest diagnostics values
+    stamp = {"ns": 0}                   # and their stamp: its newest state's
     references: list = []               # the IK's plan is out (the controller latches it too)
     node.create_subscription(JointTrajectory, JOINT_REFERENCE, references.append, REFERENCE_QOS)
 
@@ -203,6 +204,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None,
         for status in msg.status:
             if status.name == "coop_sim":
                 simulator.update({kv.key: kv.value for kv in status.values})
+                stamp["ns"] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
     node.create_subscription(DiagnosticArray, "diagnostics", on_diagnostics,
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
 
@@ -216,30 +218,52 @@ def run_in_processes(options: RunOptions, record: Path | None = None,
         return future.result()
 
     try:
-        for name, (exe, params) in commands.items():
-            if exe == "coop_bag":
-                resolved = Path(scratch.name) / "parameters.yaml"
-                resolved.write_text(options.parameters_yaml(), encoding="utf-8")
-                argv = [str(bindir / exe), "record", "--output", str(record), "--law", options.law,
-                        "--duration", repr(options.duration), "--params-file", str(resolved)]
-                for at, law in options.switches:
-                    argv += ["--switch-at", repr(at), "--switch-to", law]
-            else:
-                argv = [str(bindir / exe)] + _ros_args(params, options.user_files)
-            processes[name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+        def launch(names: list[str]) -> None:
+            for name in names:
+                exe, params = commands[name]
+                if exe == "coop_bag":
+                    resolved = Path(scratch.name) / "parameters.yaml"
+                    resolved.write_text(options.parameters_yaml(), encoding="utf-8")
+                    argv = [str(bindir / exe), "record", "--output", str(record), "--law", options.law,
+                            "--duration", repr(options.duration), "--params-file", str(resolved)]
+                    for at, law in options.switches:
+                        argv += ["--switch-at", repr(at), "--switch-to", law]
+                else:
+                    argv = [str(bindir / exe)] + _ros_args(params, options.user_files)
+                processes[name] = subprocess.Popen(argv, stdin=subprocess.DEVNULL)
+
+        def come_up(ready: Callable[[], bool], what: str) -> None:
+            deadline = time.monotonic() + 60.0
+            while not ready():
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"the nodes did not come up ({what}) within 60 s")
+                for name, process in processes.items():
+                    if process.poll() is not None:
+                        raise RuntimeError(f"{name} exited with code {process.returncode} at start")
+                executor.spin_once(timeout_sec=0.05)
+                _check_stop()
+
         start = node.create_client(Trigger, "/coop_sim/start")
-        deadline = time.monotonic() + 60.0
-        while not (start.service_is_ready() and node.count_subscribers("/effort_commands") >= 1
-                   and node.count_publishers("/effort_commands") >= 1 and references
-                   and (not record or node.count_subscribers("/joint_states") >= 2)):
-            if time.monotonic() > deadline:
-                raise RuntimeError("the nodes did not come up (with the IK's reference) within 60 s")
-            for name, process in processes.items():
-                if process.poll() is not None:
-                    raise RuntimeError(f"{name} exited with code {process.returncode} at start")
-            executor.spin_once(timeout_sec=0.05)
-            _check_stop()
-        time.sleep(1.0)  # let the controller latch the reference and discovery settle
+
+        def graph_up() -> bool:
+            return (start.service_is_ready() and node.count_subscribers("/effort_commands") >= 1
+                    and node.count_publishers("/effort_commands") >= 1
+                    and (not record or node.count_subscribers("/joint_states") >= 2))
+        real_time = options.mode == "real_time"
+        # in real time the IK comes last: its motion starts REAL_TIME_LEAD after its plan
+        # is out, which must not be before the others are up
+        launch([name for name in commands if not (real_time and name == "coop_ik")])
+        if real_time:
+            come_up(graph_up, "the simulator and the controller")
+            launch(["coop_ik"])
+        come_up(lambda: graph_up() and bool(references), "with the IK's reference")
+        if real_time:       # the motion starts with the run
+            motion_ns = reference_start_ns(references[-1])
+            while time.time_ns() < motion_ns:
+                executor.spin_once(timeout_sec=min(0.05, max(1e-3, (motion_ns - time.time_ns()) * 1e-9)))
+                _check_stop()
+        else:
+            time.sleep(1.0)  # let the controller latch the reference and discovery settle
         started = time.monotonic()
         wait(start.call_async(Trigger.Request()), "starting the simulator")
         progress = _progress(options.duration, options.label)
@@ -275,6 +299,7 @@ def run_in_processes(options: RunOptions, record: Path | None = None,
         if simulator.get("finished") != "true":
             raise RuntimeError("the simulator's final diagnostics did not arrive")
         summary = {"simulated_s": float(simulator.get("simulated_time", clock["t"])), "wall_s": wall,
+                   "stamp_ns": stamp["ns"],
                    "missed_commands": int(simulator["missed_commands"]),
                    "rejected_commands": sum(int(v) for k, v in simulator.items()
                                             if k.startswith("rejected_") and v.isdigit()),

@@ -2,8 +2,9 @@
 
 On start it plans the parameter file's task (from the nominal initial configuration
 to ``goal_pose`` over ``motion_duration`` s, starting ``start_delay`` s after the plan
-is ready by its clock: t = 0 in lock-step before the simulator runs) and publishes it on
-``joint_reference``.  A pose on ``object/goal`` re-plans from the end of the current
+is out by its clock: t = 0 in lock-step before the simulator runs) and publishes it on
+``joint_reference`` once the node spins (in a process hosting several nodes, once they
+all exist).  A pose on ``object/goal`` re-plans from the end of the current
 reference, starting at the later of the goal's stamp and the current plan's end.
 The published reference is then the rest of the current plan (from now on), the
 goal held until the new motion starts, and the new motion: no jump for a controller
@@ -43,7 +44,7 @@ from coop_model.parameters import CaseStudyParameters, ParameterError
 from coop_ros import topics
 from coop_ros.diagnostics import DiagnosticsMessage, heartbeat
 from coop_ros.parameters import Rejections, declare_parameters, guard_parameter_updates
-from coop_ros.runtime import run_node
+from coop_ros.runtime import on_first_spin, run_node
 
 from .clik import ClikPlanner, IkError, JointTrajectory
 
@@ -136,9 +137,22 @@ class IkNode(Node):
         except IkError as exc:
             raise ValueError(f"parameter 'goal_pose': {exc}") from None
         # the motion starts start_delay after the plan is out, not after planning began
-        # (on the wall clock planning takes a while; on /clock time stands still meanwhile)
-        start = self.get_clock().now().nanoseconds * 1e-9 + self._values["start_delay"]
-        self._publish(dataclasses.replace(plan, t=plan.t + start))
+        # (on the wall clock planning takes a while; on /clock time stands still
+        # meanwhile), and it goes out once the node spins: in a process hosting several
+        # nodes (coop_host) the others' start-up would otherwise eat into the motion
+        self.plan = self._timed(plan)
+        on_first_spin(self, lambda: self._publish_startup(self._timed(plan)))
+
+    def _timed(self, plan: JointTrajectory) -> JointTrajectory:
+        """``plan`` (t from 0) starting ``start_delay`` from now on the node's clock."""
+        return dataclasses.replace(plan, t=plan.t + self.get_clock().now().nanoseconds * 1e-9
+                                   + self._values["start_delay"])
+
+    def _publish_startup(self, plan: JointTrajectory) -> None:
+        """The task's plan out: at the first spin (timed from then), or before the
+        first goal's (as timed at start-up), whichever comes first."""
+        if not self._published:
+            self._publish(plan)
 
     def _make_planner(self, values: Mapping[str, Any]) -> ClikPlanner:
         k_clik = schema.validate("coop_ik", values, complete=False)["k_clik"]
@@ -194,6 +208,7 @@ class IkNode(Node):
                                                       message, values))
 
     def _on_goal(self, msg: PoseStamped) -> None:
+        self._publish_startup(self.plan)
         try:
             goal = np.array([msg.pose.position.x, msg.pose.position.y, _yaw_of(msg)])
             if not np.all(np.isfinite(goal)):

@@ -108,6 +108,21 @@ class LoopSettings:
         """Whether any setting asks for a change."""
         return self.thread_priority > 0 or self.lock_memory or bool(self.cpu_affinity)
 
+    @classmethod
+    def merged(cls, nodes: Mapping[str, "LoopSettings"]) -> "LoopSettings":
+        """The settings of one thread spinning several nodes (``coop_host``): the highest
+        ``thread_priority``, ``lock_memory`` if any node asks for it, and the one
+        ``cpu_affinity`` the nodes that set one agree on (different cores: ValueError
+        naming them)."""
+        cores = {name: s.cpu_affinity for name, s in nodes.items() if s.cpu_affinity}
+        if len(set(cores.values())) > 1:
+            asked = ", ".join(f"{name} {format_cpu_list(c)!r}" for name, c in cores.items())
+            raise ValueError(f"cpu_affinity differs between nodes spun by one thread ({asked}): "
+                             f"give them the same cores, or set it on one of them")
+        return cls(max((s.thread_priority for s in nodes.values()), default=0),
+                   any(s.lock_memory for s in nodes.values()),
+                   next(iter(cores.values()), ()))
+
     def apply(self) -> list[str]:
         """:func:`apply_loop_settings` of these settings, on the calling thread."""
         return apply_loop_settings(self.thread_priority, self.lock_memory, list(self.cpu_affinity))

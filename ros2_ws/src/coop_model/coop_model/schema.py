@@ -239,9 +239,9 @@ NODES: dict[str, tuple[Parameter, ...]] = {
         _p("duration", "double", 0.0, "s", "simulated seconds to run, then stop (0: until stopped)",
            minimum=0.0, maximum=1e6),
         _p("autostart", "bool", True, "", "start stepping at once (false: wait for ~/start)"),
-        _p("wait_for_controller", "bool", True, "", "lock-step: before its first command, wait "
-           "for a controller (on effort_commands, holding a joint_reference) instead of "
-           "stepping on the fallback"),
+        _p("wait_for_controller", "bool", True, "", "before its first command, wait for a "
+           "controller (on effort_commands, holding a joint_reference) instead of stepping on "
+           "the fallback (in real time too: the first state goes out once it is there)"),
         _p("command_interface", "string", "joint_state", "", "joint_state: stamped "
            "sensor_msgs/JointState on effort_commands; group: ros2_control's Float64MultiArray "
            "on group_command_topic (real_time only: it carries no stamp)",

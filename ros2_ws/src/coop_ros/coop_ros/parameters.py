@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import sys
 import weakref
-from typing import Any, Callable, Generic, Mapping, TypeVar
+from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
@@ -28,7 +28,7 @@ from coop_model.command_line import CommandLineParameters
 from coop_model.parameters import ParameterError
 
 __all__ = ["descriptor", "declare_parameters", "check_values", "Rejections",
-           "guard_parameter_updates", "register_command_line"]
+           "guard_parameter_updates", "register_command_line", "check_hosted_assignments"]
 
 _TYPES = {"double": ParameterType.PARAMETER_DOUBLE, "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
           "string": ParameterType.PARAMETER_STRING, "bool": ParameterType.PARAMETER_BOOL,
@@ -36,13 +36,26 @@ _TYPES = {"double": ParameterType.PARAMETER_DOUBLE, "double_array": ParameterTyp
           "integer": ParameterType.PARAMETER_INTEGER}
 _PYTHON = {"double": float, "string": str, "bool": bool, "integer": int}
 
-#: the command-line parameter sources of each context started by coop_ros.runtime.run_node
-_COMMAND_LINES: "weakref.WeakKeyDictionary[Any, CommandLineParameters]" = weakref.WeakKeyDictionary()
+#: the command-line parameter sources of each context started by coop_ros.runtime.run_nodes,
+#: and whether several nodes share them (coop_host: a -p goes to each that declares it)
+_COMMAND_LINES: "weakref.WeakKeyDictionary[Any, tuple[CommandLineParameters, bool]]" = \
+    weakref.WeakKeyDictionary()
 
 
-def register_command_line(context: Any, command_line: CommandLineParameters) -> None:
-    """The parameter sources of a process's command line, for its nodes in ``context``."""
-    _COMMAND_LINES[context] = command_line
+def register_command_line(context: Any, command_line: CommandLineParameters,
+                          hosted: bool = False) -> None:
+    """The parameter sources of a process's command line, for its nodes in ``context``;
+    ``hosted``: several nodes share them (:func:`check_hosted_assignments` was run)."""
+    _COMMAND_LINES[context] = (command_line, hosted)
+
+
+def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequence[str]) -> None:
+    """A ``-p`` on the command line of several nodes in one process applies to each of
+    ``sections`` that declares it: one none of them declares is a ParameterError."""
+    for kind, value in command_line.sources:
+        if kind == "param" and all(schema.unknown_keys(section, [value[0]]) for section in sections):
+            raise ParameterError(f"-p: unknown parameter '{value[0]}': none of the hosted nodes "
+                                 f"({', '.join(sections)}) declares it (docs/parameters.md)")
 
 
 def descriptor(parameter: schema.Parameter, section: str) -> ParameterDescriptor:
@@ -115,8 +128,11 @@ def declare_parameters(node: Node, section: str, shared: bool = True) -> dict[st
     unless ``shared`` is false (a node that uses none still accepts them in its
     files and ``-p``).  Returns the values in force; a bad one is a ParameterError
     naming it."""
-    command_line = _COMMAND_LINES.get(node.context)
+    command_line, hosted = _COMMAND_LINES.get(node.context, (None, False))
     given = command_line.resolve(node.get_name(), node.get_namespace()) if command_line else {}
+    if hosted:       # another hosted node's -p (check_hosted_assignments refused the rest)
+        given = {name: item for name, item in given.items()
+                 if item[1] != "-p" or not schema.unknown_keys(section, [name])}
     unknown = schema.unknown_keys(section, [name for name, (_, source) in given.items() if source == "-p"])
     if unknown:
         raise ParameterError("-p: " + "; ".join(unknown).replace(f" in section '{section}'",

@@ -7,9 +7,10 @@ with a timeout returns to Python between events: timers keep their period and
 Ctrl-C works.
 
 The loop settings (``thread_priority``, ``lock_memory``, ``cpu_affinity`` of a node's
-section, :mod:`coop_model.loop_settings`) are applied by :func:`run_node` only, in the
-node's own process, to the thread that then spins: nodes created in another process's
-executor (the in-process graph, the tests) are never given them.
+section, :mod:`coop_model.loop_settings`) are applied by :func:`run_nodes` only (a
+node's own process, or ``coop_host``'s nodes), to the thread that then spins: nodes
+created in another process's executor (the in-process graph, the tests) are never
+given them.
 """
 from __future__ import annotations
 
@@ -17,9 +18,10 @@ import gc
 import signal
 import sys
 import threading
-from typing import Callable
+from typing import Callable, Sequence
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -28,15 +30,28 @@ from coop_model.loop_settings import LoopSettings, describe_thread
 from coop_model.parameters import ParameterError, check_parameter_file
 
 from .dds import use_project_profile
-from .parameters import register_command_line
+from .parameters import check_hosted_assignments, register_command_line
 
-__all__ = ["make_executor", "spin_until", "run_node", "ros_argument_error", "apply_node_loop_settings"]
+__all__ = ["make_executor", "on_first_spin", "spin_until", "run_node", "run_nodes", "ros_argument_error",
+           "apply_node_loop_settings"]
 
 
 def make_executor(context=None):
     """The events executor (several times cheaper per message than the default one)."""
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
+
+
+def on_first_spin(node: Node, callback: Callable[[], None]) -> None:
+    """Run ``callback`` once, in the first spin of ``node``'s executor after now (a
+    one-shot timer on the steady clock, so that a node on simulated time, whose clock
+    stands still before the simulator runs, gets it too).  What a node starts at its
+    first spin starts when the whole process is up: in a process hosting several nodes
+    (``coop_host``), once they all exist."""
+    def once() -> None:
+        node.destroy_timer(timer)
+        callback()
+    timer = node.create_timer(0.0, once, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def spin_until(executor, stop: Callable[[], bool], context=None, timeout: float = 0.02) -> None:
@@ -70,40 +85,63 @@ def ros_argument_error(exc: BaseException, args: list[str]) -> str:
     return f"bad ROS arguments: {_one_line(exc)}"
 
 
-def apply_node_loop_settings(node: Node) -> LoopSettings | None:
-    """Apply ``node``'s loop settings (its parameters ``thread_priority``, ``lock_memory``,
-    ``cpu_affinity``, when it declares them) to the calling thread, which must be the one
-    that spins it; each setting the system does not permit is one warning line on the
-    node's log, and the node runs on without it.  Returns the settings (None: the node
-    has none)."""
+def _loop_settings(node: Node) -> LoopSettings | None:
+    """``node``'s loop settings, if it declares them."""
     if not all(node.has_parameter(name) for name in LoopSettings.NAMES):
         return None
-    settings = LoopSettings.from_parameters(
-        {name: node.get_parameter(name).value for name in LoopSettings.NAMES})
+    return LoopSettings.from_parameters({name: node.get_parameter(name).value
+                                         for name in LoopSettings.NAMES})
+
+
+def apply_node_loop_settings(nodes: Sequence[Node]) -> LoopSettings | None:
+    """Apply the loop settings of ``nodes`` (their parameters ``thread_priority``,
+    ``lock_memory``, ``cpu_affinity``, where they declare them) to the calling thread,
+    which must be the one that spins them all; each setting the system does not permit
+    is one warning line on the first node's log, and the nodes run on without it.
+    Several nodes share the thread's settings (:meth:`LoopSettings.merged`; nodes asking
+    for different cores: ValueError).  Returns the settings applied (None: no node has any)."""
+    declared = {node.get_name(): s for node in nodes if (s := _loop_settings(node)) is not None}
+    if not declared:
+        return None
+    settings = LoopSettings.merged(declared)
     if settings.requested:
+        logger = nodes[0].get_logger()
         for warning in settings.apply():
-            node.get_logger().warning(warning)
-        node.get_logger().info(f"loop settings: spinning thread {describe_thread()}")
+            logger.warning(warning)
+        logger.info(f"loop settings: spinning thread {describe_thread()}"
+                    + (f" (for {', '.join(declared)})" if len(nodes) > 1 else ""))
     return settings
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Create the node, spin it until SIGINT/SIGTERM, shut down cleanly.
+    """:func:`run_nodes` of one node: its process's ``main``."""
+    return run_nodes([factory], args)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
+              hosted: Sequence[str] = ()) -> int:
+    """Create the nodes, spin them on one events executor in this thread until
+    SIGINT/SIGTERM, shut down cleanly.
 
     The command line's ``--params-file`` files are checked first (readable, YAML, no
     unknown section or key) and its parameters resolved (files, then -p)
-    (:func:`declare_parameters`).  Returns 0 on a clean exit, 1 when the node cannot
-    start (a bad parameter, file or ROS argument: one line names it); a node that sets
-    its attribute ``exit_code`` (not None) ends the process with that status; on a signal,
-    its method ``interrupted()``, if it has one, runs before it is destroyed.  The node's
-    loop settings are applied to this thread before it spins (:func:`apply_node_loop_settings`;
-    after the node and its executor exist, so DDS's threads keep the default policy).
+    (:func:`declare_parameters`); ``hosted``: the schema sections of several nodes
+    sharing the process (``coop_host``), a ``-p`` then applies to each that declares
+    it.  Returns 0 on a clean exit, 1 when a node cannot start (a bad parameter, file
+    or ROS argument: one line names it); once a node sets its attribute ``exit_code``
+    (not None) the process ends with the largest status set; on a signal, each node's
+    method ``interrupted()``, if it has one, runs before the nodes are destroyed.  The
+    nodes' loop settings are applied to this thread before it spins
+    (:func:`apply_node_loop_settings`; after the nodes and their executor exist, so
+    DDS's threads keep the default policy).
     """
     argv = list(sys.argv if args is None else args)
     try:
         rcl_args, command_line = split_ros_arguments(argv)
         for path in command_line.files:
             check_parameter_file(path)
+        if hosted:
+            check_hosted_assignments(command_line, hosted)
     except ParameterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -123,29 +161,36 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except Exception as exc:  # rcl's UnknownROSArgsError / RCLError: bad ROS arguments
         print(f"error: {ros_argument_error(exc, rcl_args)}", file=sys.stderr)
         return 1
-    register_command_line(rclpy.get_default_context(), command_line)
+    register_command_line(rclpy.get_default_context(), command_line, hosted=bool(hosted))
     stopping = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stopping.set())
+    nodes: list[Node] = []
+    executor = None
     try:
         try:
-            node = factory()
+            for factory in factories:
+                nodes.append(factory())
+            executor = make_executor()
+            for node in nodes:
+                executor.add_node(node)
+            apply_node_loop_settings(nodes)
         except (ParameterError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
-        executor = make_executor()
-        executor.add_node(node)
-        apply_node_loop_settings(node)
         # what start-up built is permanent: freezing it keeps full collections (which
         # would walk it and cost 1 kHz periods) off the hot path
         gc.freeze()
-        try:
-            spin_until(executor, lambda: stopping.is_set() or getattr(node, "exit_code", None) is not None)
-            if stopping.is_set() and hasattr(node, "interrupted"):
-                node.interrupted()
-        finally:
-            executor.remove_node(node)
-            node.destroy_node()
+        spin_until(executor, lambda: stopping.is_set() or any(
+            getattr(node, "exit_code", None) is not None for node in nodes))
+        if stopping.is_set():
+            for node in nodes:
+                if hasattr(node, "interrupted"):
+                    node.interrupted()
     finally:
+        for node in nodes:
+            if executor is not None:
+                executor.remove_node(node)
+            node.destroy_node()
         rclpy.try_shutdown()
-    return int(getattr(node, "exit_code", None) or 0)
+    return max((int(getattr(node, "exit_code", None) or 0) for node in nodes), default=0)

@@ -66,7 +66,7 @@ from coop_ros.diagnostics import HEARTBEAT_PERIOD, DiagnosticsMessage, Throttle,
 from coop_ros.parameters import declare_parameters, guard_parameter_updates
 from coop_ros.peer_mode import PeerMode
 from coop_ros.polled import PolledSubscription
-from coop_ros.runtime import run_node
+from coop_ros.runtime import on_first_spin, run_node
 
 from .command_gate import REJECTION_REASONS, CommandGate, CommandRejected, GroupCommandGate
 from .config import SimConfig
@@ -164,8 +164,8 @@ class SimNode(Node):
         self.get_logger().info(
             f"{config.mode} simulation, true radius {config.true_radius} m, "
             f"{'running' if config.autostart else 'waiting for ~/start'}")
-        if config.autostart:
-            self.start()
+        if config.autostart:      # once the process spins (coop_ros.runtime.on_first_spin)
+            on_first_spin(self, self.start)
 
     # ----------------------------------------------------------------- parameters
     def _make_watchdog(self, command_timeout: float):
@@ -204,6 +204,12 @@ class SimNode(Node):
         return self._plant.divergence is not None
 
     @property
+    def state_stamp_ns(self) -> int:
+        """Stamp of the newest state published (simulated time in lock-step, the node's
+        clock in real time; -1 before the first)."""
+        return self._published_ns
+
+    @property
     def missed_commands(self) -> int:
         return self._plant.actuation.missed
 
@@ -228,10 +234,10 @@ class SimNode(Node):
         return "started"
 
     def _controller_missing(self) -> str | None:
-        """Lock-step, before the first command: what is missing for a controller to
-        answer the first state (a subscriber on joint_states, a publisher on
-        effort_commands, a controller holding a reference), or None."""
-        if (self._config.mode != "lock_step" or not self._config.wait_for_controller
+        """Before the first command: what is missing for a controller to answer the
+        first state (a subscriber on joint_states, a publisher on effort_commands, a
+        controller holding a reference), or None."""
+        if (not self._config.wait_for_controller
                 or self._plant.fresh_steps or self._last_applied_ns >= 0):
             self.waiting_for = None
             return None
@@ -388,6 +394,11 @@ class SimNode(Node):
         started = time.perf_counter()
         items = self._inbox.take_all()
         if not self._running or self._plant.finished:
+            return
+        if self.waiting_for is not None or self._published_ns < 0:
+            if self._controller_missing() is None:   # its first state out, the steps follow
+                self.get_logger().info("controller found: stepping")
+                self._publish_state()
             return
         self._advance(self._take_command(items) if items else None)
         self._tick_us.append((time.perf_counter() - started) * 1e6)

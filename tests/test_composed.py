@@ -1,0 +1,181 @@
+"""Real time, composed: the nodes in one process as a user starts them.
+
+- ``coop_host sim ik controller --ros-args -p mode:=real_time ...``, with ``coop_bag
+  record`` beside it: the host ends by itself (status 0) with the simulator's summary,
+  the motion (``start_delay`` 0.5 s after the IK's plan is out, as the README says for
+  real time) starts after the simulator (no soft start), every state is answered, the object
+  reaches the goal (read back from the bag with rosbags).
+- ``case_study run --mode real_time``, in this process's graph and with ``--processes``:
+  the run passes its verdict; composed, with the motion starting when the simulator
+  does and no missed command (one process per node, under the load of a parallel test
+  run, the controller may fall behind at first, take control with a soft start and miss
+  periods: the verdict then allows them).
+- A bad node name, a node named twice, a ``-p`` no hosted node declares, and nodes of
+  one thread asking for different cores: one line, status 1, nothing runs.
+- ``-p`` reaches every hosted node that declares it; the loop settings of the hosted
+  nodes are the one spinning thread's (``LoopSettings.merged``).
+"""
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import time
+
+import pytest
+
+from coop_bringup.processes import stop_processes
+from coop_model.loop_settings import LoopSettings
+from test_by_hand import GOAL, last_pose_and_state_count, start, venv_executable
+from test_loop_settings import CORE, privileged
+
+REAL_TIME = ["-p", "mode:=real_time", "-p", "use_sim_time:=false"]
+
+
+def test_coop_host_runs_the_graph_in_real_time_and_ends_by_itself(tmp_path):
+    bag = tmp_path / "bag"
+    recorder = start("recorder", ["coop_bag", "record", "--output", str(bag), "--law",
+                                  "object_space", "--duration", "2.0"], tmp_path)
+    processes = [recorder]
+    try:
+        time.sleep(2.0)
+        host = start("host", ["coop_host", "sim", "ik", "controller", "--ros-args", *REAL_TIME,
+                              "-p", "duration:=2.0", "-p", "control_law:=object_space",
+                              "-p", "start_delay:=0.5"], tmp_path)
+        processes.append(host)
+        assert host.wait(timeout=240) == 0, (tmp_path / "host.log").read_text(errors="replace")[-3000:]
+        time.sleep(0.5)
+        recorder.send_signal(signal.SIGINT)
+        recorder.wait(timeout=60)
+    finally:
+        stop_processes(processes)
+    log = (tmp_path / "host.log").read_text(errors="replace")
+    (summary,) = [line for line in log.splitlines() if "finished:" in line]
+    assert "[coop_sim]" in summary and "2.000 s simulated" in summary, summary
+    assert ", 0 missed, 0 rejected, 0 saturated" in summary, summary
+    assert "soft start" not in log, log[-3000:]          # the motion started with the run
+    assert "real_time simulation" in log and "real_time controller" in log
+    pose, states = last_pose_and_state_count(bag)
+    assert math.dist(pose, GOAL) < 1e-3, pose
+    assert states > 1900, (tmp_path / "recorder.log").read_text(errors="replace")[-2000:]
+
+
+@pytest.mark.parametrize("processes", [
+    False, pytest.param(True, marks=pytest.mark.alone)],   # its timing: not under another's load
+    ids=["composed", "processes"])
+def test_case_study_run_in_real_time_passes_with_the_motion_starting_with_the_run(processes):
+    argv = [str(venv_executable("case_study")), "run", "--mode", "real_time", "--law", "object_space"]
+    if processes:      # one process per node misses some periods on these shared cores
+        argv += ["--processes", "--max-missed-commands", "1000"]
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert result.returncode == 0, result.stderr[-3000:] + result.stdout[-1000:]
+    line = result.stdout.strip().splitlines()[-1]
+    assert line.startswith("case study (object_space): 2.000 s simulated") and line.endswith(": passed")
+    if not processes:     # one thread: the controller answers every tick, from the first
+        assert "missed" not in line, line
+        assert "soft start" not in result.stderr, result.stderr[-3000:]
+
+
+@pytest.mark.parametrize("argv, message", [
+    ([], "no node to host"),
+    (["sim", "planner"], "unknown node 'planner'"),
+    (["sim", "controller", "sim"], "a node is named twice: sim controller sim"),
+    (["sim", "ik", "--ros-args", "-p", "kp:=[1.0]"],
+     "unknown parameter 'kp': none of the hosted nodes (coop_sim, coop_ik) declares it"),
+], ids=["none", "unknown", "twice", "undeclared_p"])
+def test_a_bad_host_command_line_is_one_line_and_status_1(argv, message):
+    result = subprocess.run([str(venv_executable("coop_host")), *argv], capture_output=True,
+                            text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_nodes_of_one_thread_asking_for_different_cores_are_refused(tmp_path):
+    path = tmp_path / "cores.yaml"
+    path.write_text("coop_sim:\n  ros__parameters:\n    cpu_affinity: '0'\n"
+                    "coop_controller:\n  ros__parameters:\n    cpu_affinity: '1'\n")
+    result = subprocess.run([str(venv_executable("coop_host")), "sim", "controller", "--ros-args",
+                             "--params-file", str(path)], capture_output=True, text=True,
+                            timeout=120, stdin=subprocess.DEVNULL)
+    assert result.returncode == 1
+    lines = [line for line in result.stderr.strip().splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, result.stderr
+    assert "cpu_affinity differs between nodes spun by one thread (coop_sim '0', coop_controller '1')" \
+        in lines[0]
+
+
+def test_a_p_reaches_every_hosted_node_that_declares_it(tmp_path):
+    """``-p mode:=real_time`` sets the simulator's and the controller's (the IK has no
+    ``mode``): both say so at start; the host is stopped with Ctrl-C and exits 0."""
+    host = start("host", ["coop_host", "controller", "ik", "sim", "--ros-args", *REAL_TIME,
+                          "-p", "autostart:=false"], tmp_path)
+    log = tmp_path / "host.log"
+    try:
+        deadline = time.monotonic() + 180
+        while "real_time simulation" not in log.read_text(errors="replace"):
+            assert host.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
+            time.sleep(0.1)
+        host.send_signal(signal.SIGINT)
+        assert host.wait(timeout=60) == 0
+    finally:
+        stop_processes([host])
+    text = log.read_text(errors="replace")
+    assert "real_time controller" in text and "waiting for ~/start" in text, text
+
+
+def test_merged_loop_settings_take_the_highest_priority_any_lock_and_the_shared_cores():
+    sim = LoopSettings(thread_priority=50, lock_memory=False, cpu_affinity=(0,))
+    controller = LoopSettings(thread_priority=70, lock_memory=True, cpu_affinity=())
+    assert LoopSettings.merged({"coop_sim": sim, "coop_controller": controller}) == \
+        LoopSettings(70, True, (0,))
+    assert LoopSettings.merged({"coop_ik": LoopSettings()}) == LoopSettings()
+    with pytest.raises(ValueError, match=r"coop_sim '0', coop_controller '1'"):
+        LoopSettings.merged({"coop_sim": sim, "coop_controller": LoopSettings(cpu_affinity=(1,))})
+
+
+def test_a_real_time_simulator_waits_for_its_controller_before_its_first_state(tmp_path):
+    """As in lock-step (``wait_for_controller``, default true): alone, it says what it
+    waits for and does not step; with ``wait_for_controller:=false`` it runs its
+    duration on the fallback."""
+    waiting = start("waiting", ["sim_node", "--ros-args", *REAL_TIME, "-p", "duration:=0.2"], tmp_path)
+    log = tmp_path / "waiting.log"
+    try:
+        deadline = time.monotonic() + 120
+        while "waiting for a controller on effort_commands" not in log.read_text(errors="replace"):
+            assert waiting.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
+            time.sleep(0.1)
+        time.sleep(1.0)                 # five times its duration: it has not run
+        assert waiting.poll() is None
+    finally:
+        stop_processes([waiting])
+    assert "finished:" not in log.read_text(errors="replace")
+    alone = subprocess.run([str(venv_executable("sim_node")), "--ros-args", *REAL_TIME,
+                            "-p", "duration:=0.2", "-p", "wait_for_controller:=false"],
+                           capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert alone.returncode == 0 and "finished: 0.200 s simulated" in alone.stderr, alone.stderr[-2000:]
+
+
+@privileged
+def test_the_hosted_nodes_loop_settings_are_the_spinning_threads(tmp_path):
+    """The simulator asks for priority 50 on the last core, the controller for locked
+    memory: the one thread runs SCHED_FIFO 50 there, the process's memory locked."""
+    path = tmp_path / "loop.yaml"
+    path.write_text(f"coop_sim:\n  ros__parameters:\n    thread_priority: 50\n    cpu_affinity: '{CORE}'\n"
+                    "coop_controller:\n  ros__parameters:\n    lock_memory: true\n")
+    host = start("host", ["coop_host", "sim", "controller", "--ros-args", "--params-file", str(path),
+                          "-p", "autostart:=false"], tmp_path)
+    log = tmp_path / "host.log"
+    try:
+        deadline = time.monotonic() + 180
+        while "loop settings:" not in log.read_text(errors="replace"):
+            assert host.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
+            time.sleep(0.1)
+        host.send_signal(signal.SIGINT)
+        assert host.wait(timeout=60) == 0
+    finally:
+        stop_processes([host])
+    (line,) = [line for line in log.read_text(errors="replace").splitlines() if "loop settings:" in line]
+    assert f"spinning thread SCHED_FIFO 50, cores {CORE}, " in line, line
+    assert line.endswith("MB locked (for coop_sim, coop_controller)") and " 0 MB locked" not in line, line
+    assert "[WARN]" not in log.read_text(errors="replace")
