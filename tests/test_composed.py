@@ -27,7 +27,7 @@ import pytest
 from coop_bringup.processes import stop_processes
 from coop_model.loop_settings import LoopSettings
 from test_by_hand import GOAL, last_pose_and_state_count, start, venv_executable
-from test_loop_settings import CORE, privileged
+from test_loop_settings import CORE, _wait_for_line, privileged
 
 REAL_TIME = ["-p", "mode:=real_time", "-p", "use_sim_time:=false"]
 
@@ -105,22 +105,23 @@ def test_nodes_of_one_thread_asking_for_different_cores_are_refused(tmp_path):
         in lines[0]
 
 
-def test_a_p_reaches_every_hosted_node_that_declares_it(tmp_path):
-    """``-p mode:=real_time`` sets the simulator's and the controller's (the IK has no
-    ``mode``): both say so at start; the host is stopped with Ctrl-C and exits 0."""
-    host = start("host", ["coop_host", "controller", "ik", "sim", "--ros-args", *REAL_TIME,
-                          "-p", "autostart:=false"], tmp_path)
-    log = tmp_path / "host.log"
+def _host_until(tmp_path, argv: list[str], text: str) -> str:
+    """``coop_host ARGV`` until its log shows ``text``, then Ctrl-C: it exits 0; its log."""
+    host = start("host", ["coop_host", *argv], tmp_path)
     try:
-        deadline = time.monotonic() + 180
-        while "real_time simulation" not in log.read_text(errors="replace"):
-            assert host.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
-            time.sleep(0.1)
+        _wait_for_line(tmp_path / "host.log", text, host, timeout=180.0)
         host.send_signal(signal.SIGINT)
         assert host.wait(timeout=60) == 0
     finally:
         stop_processes([host])
-    text = log.read_text(errors="replace")
+    return (tmp_path / "host.log").read_text(errors="replace")
+
+
+def test_a_p_reaches_every_hosted_node_that_declares_it(tmp_path):
+    """``-p mode:=real_time`` sets the simulator's and the controller's (the IK has no
+    ``mode``): both say so at start; the host is stopped with Ctrl-C and exits 0."""
+    text = _host_until(tmp_path, ["controller", "ik", "sim", "--ros-args", *REAL_TIME,
+                                  "-p", "autostart:=false"], "real_time simulation")
     assert "real_time controller" in text and "waiting for ~/start" in text, text
 
 
@@ -141,10 +142,7 @@ def test_a_real_time_simulator_waits_for_its_controller_before_its_first_state(t
     waiting = start("waiting", ["sim_node", "--ros-args", *REAL_TIME, "-p", "duration:=0.2"], tmp_path)
     log = tmp_path / "waiting.log"
     try:
-        deadline = time.monotonic() + 120
-        while "waiting for a controller on effort_commands" not in log.read_text(errors="replace"):
-            assert waiting.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
-            time.sleep(0.1)
+        _wait_for_line(log, "waiting for a controller on effort_commands", waiting, timeout=120.0)
         time.sleep(1.0)                 # five times its duration: it has not run
         assert waiting.poll() is None
     finally:
@@ -163,19 +161,9 @@ def test_the_hosted_nodes_loop_settings_are_the_spinning_threads(tmp_path):
     path = tmp_path / "loop.yaml"
     path.write_text(f"coop_sim:\n  ros__parameters:\n    thread_priority: 50\n    cpu_affinity: '{CORE}'\n"
                     "coop_controller:\n  ros__parameters:\n    lock_memory: true\n")
-    host = start("host", ["coop_host", "sim", "controller", "--ros-args", "--params-file", str(path),
-                          "-p", "autostart:=false"], tmp_path)
-    log = tmp_path / "host.log"
-    try:
-        deadline = time.monotonic() + 180
-        while "loop settings:" not in log.read_text(errors="replace"):
-            assert host.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
-            time.sleep(0.1)
-        host.send_signal(signal.SIGINT)
-        assert host.wait(timeout=60) == 0
-    finally:
-        stop_processes([host])
-    (line,) = [line for line in log.read_text(errors="replace").splitlines() if "loop settings:" in line]
+    text = _host_until(tmp_path, ["sim", "controller", "--ros-args", "--params-file", str(path),
+                                  "-p", "autostart:=false"], "loop settings:")
+    (line,) = [line for line in text.splitlines() if "loop settings:" in line]
     assert f"spinning thread SCHED_FIFO 50, cores {CORE}, " in line, line
     assert line.endswith("MB locked (for coop_sim, coop_controller)") and " 0 MB locked" not in line, line
-    assert "[WARN]" not in log.read_text(errors="replace")
+    assert "[WARN]" not in text
