@@ -32,6 +32,7 @@ from test_loop_settings import CORE, _wait_for_line, privileged
 REAL_TIME = ["-p", "mode:=real_time", "-p", "use_sim_time:=false"]
 
 
+@pytest.mark.alone            # real time on the wall clock: not under another test's load
 def test_coop_host_runs_the_graph_in_real_time_and_ends_by_itself(tmp_path):
     bag = tmp_path / "bag"
     recorder = start("recorder", ["coop_bag", "record", "--output", str(bag), "--law",
@@ -60,9 +61,8 @@ def test_coop_host_runs_the_graph_in_real_time_and_ends_by_itself(tmp_path):
     assert states > 1900, (tmp_path / "recorder.log").read_text(errors="replace")[-2000:]
 
 
-@pytest.mark.parametrize("processes", [
-    False, pytest.param(True, marks=pytest.mark.alone)],   # its timing: not under another's load
-    ids=["composed", "processes"])
+@pytest.mark.alone            # real time on the wall clock: not under another test's load
+@pytest.mark.parametrize("processes", [False, True], ids=["composed", "processes"])
 def test_case_study_run_in_real_time_passes_with_the_motion_starting_with_the_run(processes):
     argv = [str(venv_executable("case_study")), "run", "--mode", "real_time", "--law", "object_space"]
     if processes:      # one process per node misses some periods on these shared cores
