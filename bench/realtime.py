@@ -31,7 +31,10 @@ measured the same way in the same rounds; its command period p99 is set against 
 bare 1 kHz timer's p99 of the same round (``composed_period_p99_over_timer_ms``, the
 bare timer now measured in every round), and against the bare peer's 1 kHz timer
 messages received by this listener in the same round, the same path as our commands
-(``composed_period_p99_over_listener_timer_ms``; ``bare_timer_listener_period_*``).  ``python bench/realtime.py [--rounds N]`` prints the figures as JSON.
+(``composed_period_p99_over_listener_timer_ms``; ``bare_timer_listener_period_*``).
+``composed_rt_*``: the composed graph with ``COMPOSED_SETTINGS`` (its one thread at
+SCHED_FIFO 50, memory locked), in the same rounds; the four graphs' order reverses
+from round to round.  ``python bench/realtime.py [--rounds N]`` prints the figures as JSON.
 """
 from __future__ import annotations
 
@@ -59,6 +62,8 @@ ROUNDS = 3
 #: the loop-settings variant: -p assignments of the simulator and of the controller
 LOOP_SETTINGS = {"sim": ["thread_priority:=50", "lock_memory:=true", "cpu_affinity:='0'"],
                  "controller": ["thread_priority:=50", "lock_memory:=true", "cpu_affinity:='1'"]}
+#: the composed variant's loop settings (one thread for both nodes: no core of its own)
+COMPOSED_SETTINGS = {"sim": ["thread_priority:=50", "lock_memory:=true"]}
 
 
 def _percentiles(periods_ms: np.ndarray) -> dict:
@@ -85,16 +90,18 @@ def run(rounds_wanted: int = ROUNDS) -> dict:
     """ROUNDS rounds of (our graph for DURATION, the same with LOOP_SETTINGS, the bare
     peer for DURATION), each figure the median over the rounds (the machine's speed
     drifts between runs; each round pairs ours with the peer measured right after it)."""
-    rounds, tuned, composed, timers = [], [], [], []
+    rounds, tuned, composed, composed_rt, timers = [], [], [], [], []
     for index in range(rounds_wanted):
-        if index % 2 == 0:
-            ours, rt, host = _our_graph(), _our_graph(LOOP_SETTINGS), _our_graph(composed=True)
-        else:
-            host, rt, ours = _our_graph(composed=True), _our_graph(LOOP_SETTINGS), _our_graph()
+        variants = [lambda: _our_graph(), lambda: _our_graph(LOOP_SETTINGS),
+                    lambda: _our_graph(composed=True), lambda: _our_graph(COMPOSED_SETTINGS, composed=True)]
+        order = range(4) if index % 2 == 0 else reversed(range(4))
+        results = {i: variants[i]() for i in order}
+        ours, rt, host, host_rt = (results[i] for i in range(4))
         bare = _bare_peer()
         rounds.append((ours, bare))
         tuned.append((rt, bare))
         composed.append(host)
+        composed_rt.append(host_rt)
         context = Context()
         rclpy.init(context=context)
         timers.append(_percentiles(_bare_timer(context)))
@@ -137,6 +144,16 @@ def run(rounds_wanted: int = ROUNDS) -> dict:
     for key in ("period_p50_ms", "period_max_ms", "missed_commands", "sim_step_rate_hz",
                 "command_round_trip_us_p50", "command_round_trip_us_p99"):
         out[f"composed_{key}"] = _median([host[key] for host in composed])
+    # the same with COMPOSED_SETTINGS (SCHED_FIFO 50, memory locked)
+    for key in ("fresh_command_fraction", "period_p50_ms", "period_p99_ms", "period_max_ms",
+                "missed_commands", "sim_step_rate_hz"):
+        out[f"composed_rt_{key}"] = _median([host[key] for host in composed_rt])
+    out["composed_rt_period_p99_ms_rounds"] = [host["period_p99_ms"] for host in composed_rt]
+    out["composed_rt_period_p99_over_listener_timer_ms"] = _median(
+        [round(host["period_p99_ms"] - bare["bare_timer_listener_period_p99_ms"], 4)
+         for host, (_, bare) in zip(composed_rt, rounds)])
+    out["composed_rt_settings"] = " ".join(COMPOSED_SETTINGS["sim"])
+    out["composed_rt_applied"] = composed_rt[-1]["applied"]["sim"]
     return out
 
 
@@ -158,7 +175,7 @@ def _our_graph(settings: dict[str, list[str]] | None = None, composed: bool = Fa
     ik = [str(bindir / "ik_node"), "--ros-args", "-p", "start_delay:=3.0", *common]
     if composed:
         commands = [[str(bindir / "coop_host"), "sim", "controller", "--ros-args", *sim,
-                     *controller, *common], ik]
+                     *controller, *common, *extra["sim"]], ik]
     else:
         commands = [[str(bindir / "sim_node"), "--ros-args", *sim, *common, *extra["sim"]], ik,
                     [str(bindir / "controller_node"), "--ros-args", *controller, *common,

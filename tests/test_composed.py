@@ -82,7 +82,15 @@ def test_case_study_run_in_real_time_passes_with_the_motion_starting_with_the_ru
     (["sim", "controller", "sim"], "a node is named twice: sim controller sim"),
     (["sim", "ik", "--ros-args", "-p", "kp:=[1.0]"],
      "unknown parameter 'kp': none of the hosted nodes (coop_sim, coop_ik) declares it"),
-], ids=["none", "unknown", "twice", "undeclared_p"])
+    (["sim", "controller", "--ros-args", "-p", "control_law:=nope"],
+     "parameter 'control_law': unknown control law 'nope'"),
+    (["sim", "ik", "--ros-args", "-p", "mode:=real_time"],
+     "a real-time simulator stamps its states on the wall clock: the IK must not follow /clock"),
+    (["sim", "controller", "--ros-args", "-r", "__node:=foo"],
+     "-r __node:=foo would give every hosted node that name"),
+    (["sim", "--ros-args", "-p", "duration:=-1.0"], "'duration' (-p) must"),
+], ids=["none", "unknown", "twice", "undeclared_p", "unknown_law", "ik_on_clock", "rename_all",
+        "bad_value"])
 def test_a_bad_host_command_line_is_one_line_and_status_1(argv, message):
     result = subprocess.run([str(venv_executable("coop_host")), *argv], capture_output=True,
                             text=True, timeout=120, stdin=subprocess.DEVNULL)
@@ -91,18 +99,23 @@ def test_a_bad_host_command_line_is_one_line_and_status_1(argv, message):
     assert len(lines) == 1 and message in lines[0], result.stderr
 
 
-def test_nodes_of_one_thread_asking_for_different_cores_are_refused(tmp_path):
-    path = tmp_path / "cores.yaml"
-    path.write_text("coop_sim:\n  ros__parameters:\n    cpu_affinity: '0'\n"
-                    "coop_controller:\n  ros__parameters:\n    cpu_affinity: '1'\n")
+@pytest.mark.parametrize("sections, message", [
+    ({"coop_sim": "cpu_affinity: '0'", "coop_controller": "cpu_affinity: '1'"},
+     "cpu_affinity differs between nodes spun by one thread (coop_sim '0', coop_controller '1')"),
+    ({"coop_sim": "mode: real_time"},
+     "the simulator runs real_time and the controller lock_step: give both the same mode"),
+], ids=["cores", "modes"])
+def test_hosted_nodes_that_cannot_share_one_thread_are_refused_before_any_starts(tmp_path, sections,
+                                                                                 message):
+    path = tmp_path / "host.yaml"
+    path.write_text("".join(f"{section}:\n  ros__parameters:\n    {line}\n"
+                            for section, line in sections.items()))
     result = subprocess.run([str(venv_executable("coop_host")), "sim", "controller", "--ros-args",
                              "--params-file", str(path)], capture_output=True, text=True,
                             timeout=120, stdin=subprocess.DEVNULL)
     assert result.returncode == 1
-    lines = [line for line in result.stderr.strip().splitlines() if line.startswith("error:")]
-    assert len(lines) == 1, result.stderr
-    assert "cpu_affinity differs between nodes spun by one thread (coop_sim '0', coop_controller '1')" \
-        in lines[0]
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr     # no node said it started
 
 
 def _host_until(tmp_path, argv: list[str], text: str) -> str:

@@ -181,7 +181,12 @@ def test_a_node_process_runs_its_spinning_thread_with_the_settings_and_dds_threa
     finally:
         if process.poll() is None and exe == "controller_node":
             process.send_signal(signal.SIGINT)
-        code = process.wait(timeout=60)
+        try:
+            code = process.wait(timeout=60)
+        except subprocess.TimeoutExpired:       # never left behind, even by a failing test
+            process.kill()
+            process.wait()
+            raise
     assert f"spinning thread SCHED_FIFO 50, cores {CORE}" in text
     assert "[WARN]" not in text
     main = next(t for t in threads if t["tid"] == process.pid)

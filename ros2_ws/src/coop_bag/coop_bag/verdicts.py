@@ -4,8 +4,10 @@ The facts of a run (:class:`~coop_model.verdict.RunFacts`):
 
 - ``requested_duration``: custom data ``coop.duration``; without it the simulated
   time itself (so completeness is not judged, which the notes say).
-- ``simulated_s``: the last ``/joint_states`` stamp (simulation time, from 0); the
-  last ``/object/pose`` stamp when the bag holds no joint states.
+- ``simulated_s``: the simulator's own ``simulated_time`` on its last ``coop_sim``
+  status (in real time the stamps are the wall clock, and a late tick pauses the
+  plant); without one, the last ``/joint_states`` stamp (lock-step: simulation time,
+  from 0), or the last ``/object/pose`` stamp when the bag holds no joint states.
 - ``missed_commands``, ``saturation_steps``, ``diverged``: the last ``coop_sim``
   status on ``/diagnostics`` (no ``diverged`` key: false); without such a status
   they are 0 / false and the notes say so.
@@ -139,6 +141,16 @@ def run_facts(bag: BagFile, info: RunInfo, steady_object_error: Sequence[float] 
         last = scan.last_pose_ns or 0
         notes.append("no /joint_states: simulated time taken from the last object pose")
     simulated = last * 1e-9
+    reported = (scan.status or {}).get("simulated_time")
+    if reported is not None:
+        try:
+            simulated = float(reported)
+        except ValueError:
+            raise BagError(f"{source}: {SIM_STATUS} diagnostics value simulated_time must be a "
+                           f"number, got {reported!r}") from None
+        if not 0.0 <= simulated < float("inf"):
+            raise BagError(f"{source}: {SIM_STATUS} diagnostics value simulated_time must be a "
+                           f"finite number >= 0, got {reported!r}")
     requested = info.duration
     if requested is None:
         requested = simulated

@@ -69,8 +69,13 @@ class InProcessGraph:
                    signal_handler_options=SignalHandlerOptions.NO)
         self.executor = make_executor(self.context)
         self.nodes: list[Node] = []
+        #: real time: the IK comes last, in :meth:`run`, once the rest is discovered (its
+        #: motion starts ``start_delay`` after its plan is out, which must come after that)
+        self.real_time = self.sim.get("mode") == "real_time" and self.with_controller
+        self.ik_node: IkNode | None = None
         try:
-            self.ik_node = self._add(IkNode, {"use_sim_time": True, **self.ik})
+            if not self.real_time:
+                self._add_ik()
             # the controller answers stamps and never reads its clock in lock-step: no
             # use_sim_time, which would cost a /clock delivery every step
             self.controller_node = (self._add(ControllerNode, {"control_law": self.law,
@@ -84,6 +89,9 @@ class InProcessGraph:
         except BaseException:
             self.close()
             raise
+
+    def _add_ik(self) -> None:
+        self.ik_node = self._add(IkNode, {"use_sim_time": True, **self.ik})
 
     def _track(self, node: Node) -> Node:
         self.nodes.append(node)
@@ -103,7 +111,18 @@ class InProcessGraph:
             self.executor.spin_once(timeout_sec=0.01)
 
     def discovered(self) -> bool:
-        """Every subscription of the graph's nodes has matched all its publishers."""
+        """Every subscription of the graph's nodes has matched all its publishers, and
+        the controller holds the reference."""
+        if not self._matched():
+            return False
+        if self.controller_node is not None:
+            if not self.controller_node.has_reference:
+                return False
+            if self.sim_node.count_publishers("effort_commands") < 1:
+                return False
+        return True
+
+    def _matched(self) -> bool:
         for node in self.nodes:
             for subscription in node.subscriptions:
                 if subscription.topic_name in ("/parameter_events",):
@@ -111,11 +130,6 @@ class InProcessGraph:
                 publishers = node.count_publishers(subscription.topic_name)
                 if publishers and subscription.get_publisher_count() < publishers:
                     return False
-        if self.controller_node is not None:
-            if not self.controller_node.has_reference:
-                return False
-            if self.sim_node.count_publishers("effort_commands") < 1:
-                return False
         return True
 
     def run(self, switches: Iterable[tuple[float, str]] = (), timeout: float = 600.0,
@@ -130,6 +144,9 @@ class InProcessGraph:
         the module docstring says.  ``progress(t)`` is called with the simulated time
         now and then.
         """
+        if self.ik_node is None:
+            self.spin_until(self._matched, startup_timeout, "graph discovery")
+            self._add_ik()
         self.spin_until(self.discovered, startup_timeout, "graph discovery")
         due: list[tuple[float, Callable[[], object]]] = [
             (at, lambda law=law: self._switch(law)) for at, law in switches]
@@ -137,7 +154,7 @@ class InProcessGraph:
             on, off = emergency_stop_at
             due += [(on, self.sim_node.emergency_stop), (off, self.sim_node.release)]
         due.sort(key=lambda item: item[0])
-        if self.sim.get("mode") == "real_time" and self.controller_node is not None:
+        if self.real_time:
             # the reference's motion starts with the run (RunOptions' REAL_TIME_LEAD)
             motion_ns = self.controller_node.core.reference.t0_ns
             self.spin_until(lambda: time.time_ns() >= motion_ns, startup_timeout,

@@ -2,27 +2,35 @@
 spun by one thread: ROS 2 composition, or ros2_control's controller manager running
 the hardware and its controllers in one loop.
 
-    coop_host sim controller [ik] [foxglove] [--ros-args --params-file FILE -p name:=value ...]
+    coop_host NODE [NODE ...] [--ros-args --params-file FILE -p name:=value ...]
+    NODE: sim, ik, controller, foxglove, each once (e.g. coop_host sim ik controller)
 
 Each node reads its own section of the parameter files (``coop_sim``, ``coop_ik``,
 ``coop_controller``, ``coop_foxglove``); a ``-p`` goes to every hosted node that
 declares it (``-p mode:=real_time`` sets the simulator's and the controller's), and
-one that no hosted node declares is refused.  The loop settings of the hosted nodes
+one that no hosted node declares is refused, as are different modes on the simulator
+and the controller, an IK on ``/clock`` beside a real-time simulator, and a node-name
+remap that would rename every node.  The loop settings of the hosted nodes
 (``thread_priority``, ``lock_memory``, ``cpu_affinity``) are the spinning thread's:
 the highest priority, memory locked if any asks, their one set of cores
 (:meth:`coop_model.loop_settings.LoopSettings.merged`).  The process ends when a node
 ends it (the simulator at the end of a run with a ``duration``, with its status) or on
-Ctrl-C; a bad node name, parameter or file is one line and status 1, before anything
-starts.
+Ctrl-C (status 0); a bad node name, parameter or file is one line and status 1,
+before any node exists.
 """
 from __future__ import annotations
 
 import sys
-from typing import Callable
+from typing import Any, Callable
 
 from rclpy.node import Node
 
-__all__ = ["HOSTABLE", "main"]
+from coop_model import schema
+from coop_model.command_line import CommandLineParameters
+from coop_model.loop_settings import LoopSettings
+from coop_model.parameters import ParameterError
+
+__all__ = ["HOSTABLE", "main", "preflight"]
 
 
 def _sim() -> Callable[[], Node]:
@@ -69,21 +77,70 @@ def _node_names(argv: list[str]) -> list[str]:
     return names
 
 
+def _resolved(command_line: CommandLineParameters, section: str) -> dict[str, Any]:
+    """The values ``section``'s node will start with (schema defaults, files, ``-p``),
+    each checked as the node would check it (ParameterError naming it and its source)."""
+    from coop_ros.parameters import check_values
+    given = command_line.resolve(section)
+    for name, (value, source) in given.items():
+        check_values(section, {name: value}, source)
+    return {**schema.defaults(section), **{name: value for name, (value, _) in given.items()}}
+
+
+def preflight(sections: list[str], command_line: CommandLineParameters, ros_arguments: list[str]) -> None:
+    """What one process hosting ``sections`` can refuse before any node exists
+    (ParameterError): every value (as each node would check it), a node-name remap
+    that would rename them all, the simulator's and the controller's modes, the IK's
+    clock in real time, and cores the one thread cannot take at once."""
+    for flag, value in zip(ros_arguments, ros_arguments[1:]):
+        if flag in ("-r", "--remap") and value.startswith(("__node:=", "__name:=")):
+            raise ParameterError(f"-r {value} would give every hosted node that name: prefix it "
+                                 f"with the node's, e.g. -r coop_sim:{value}")
+    values = {section: _resolved(command_line, section) for section in sections}
+    sim, controller, ik = (values.get(s) for s in ("coop_sim", "coop_controller", "coop_ik"))
+    if controller is not None:
+        from coop_control.laws import available_laws
+        laws = available_laws()
+        if controller["control_law"] not in laws:
+            raise ParameterError(f"parameter 'control_law': unknown control law "
+                                 f"{controller['control_law']!r}; known laws: {', '.join(sorted(laws))}")
+    if sim and controller and sim["mode"] != controller["mode"]:
+        raise ParameterError(f"the simulator runs {sim['mode']} and the controller "
+                             f"{controller['mode']}: give both the same mode (-p mode:=...)")
+    if sim and ik and sim["mode"] == "real_time" and command_line.resolve("coop_ik").get(
+            "use_sim_time", (True,))[0] is not False:
+        raise ParameterError("a real-time simulator stamps its states on the wall clock: the IK "
+                             "must not follow /clock (-p use_sim_time:=false)")
+    settings = {s: LoopSettings.from_parameters(v) for s, v in values.items()
+                if all(name in v for name in LoopSettings.NAMES)}
+    try:
+        LoopSettings.merged(settings)
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``coop_host`` (``ros2 run coop_bringup coop_host``)."""
     from coop_ros.runtime import run_nodes
     argv = list(sys.argv if args is None else args)
-    if argv[1:2] in (["-h"], ["--help"]):
-        print(__doc__.strip())
+    ros = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    if {"-h", "--help"} & set(argv[1:ros]):
+        import re
+        print(re.sub(r":\w+:`~?([^`]+)`", r"\1", __doc__.strip()).replace("``", ""))
         return 0
     try:
         names = _node_names(argv[1:])
     except ValueError as exc:
         print(f"coop_host: error: {exc}", file=sys.stderr)
         return 1
-    factories = [HOSTABLE[name][1]() for name in names]
-    return run_nodes(factories, [argv[0]] + argv[1 + len(names):],
-                     hosted=[HOSTABLE[name][0] for name in names])
+    sections = [HOSTABLE[name][0] for name in names]
+    try:
+        factories = [HOSTABLE[name][1]() for name in names]
+        return run_nodes(factories, [argv[0]] + argv[1 + len(names):], hosted=sections,
+                         preflight=lambda command_line, ros: preflight(sections, command_line, ros))
+    except KeyboardInterrupt:                # Ctrl-C before the signal handlers are in place
+        print("coop_host: interrupted while starting", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

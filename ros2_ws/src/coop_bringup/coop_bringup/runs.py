@@ -91,8 +91,16 @@ def run_in_process(options: RunOptions, record: Path | None = None,
     wall time, the verdict, and the messages recorded per topic when recording into
     ``record``, default ``options.record``).  ``foxglove``: with the live bridge
     (:mod:`coop_foxglove.bridge`) in the graph."""
+    from coop_model.loop_settings import LoopSettings
+
     from .graph import InProcessGraph
     record = record or options.record
+    asked = [node for node in ("coop_sim", "coop_controller")
+             if LoopSettings.from_parameters(options.node_values(node)).requested]
+    if asked:
+        print(f"case_study: the loop settings of {' and '.join(asked)} (thread_priority, lock_memory, "
+              f"cpu_affinity) apply in a node's own process, not in this runner's graph: run with "
+              f"--processes, or the nodes with coop_host", file=sys.stderr)
     recorders = []
     listener: list[_ReferenceListener] = []
 

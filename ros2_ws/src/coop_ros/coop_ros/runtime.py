@@ -25,7 +25,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from coop_model.command_line import split_ros_arguments
+from coop_model.command_line import CommandLineParameters, split_ros_arguments
 from coop_model.loop_settings import LoopSettings, describe_thread
 from coop_model.parameters import ParameterError, check_parameter_file
 
@@ -119,7 +119,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
 
 
 def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
-              hosted: Sequence[str] = ()) -> int:
+              hosted: Sequence[str] = (),
+              preflight: Callable[[CommandLineParameters, list[str]], None] | None = None) -> int:
     """Create the nodes, spin them on one events executor in this thread until
     SIGINT/SIGTERM, shut down cleanly.
 
@@ -127,8 +128,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     unknown section or key) and its parameters resolved (files, then -p)
     (:func:`declare_parameters`); ``hosted``: the schema sections of several nodes
     sharing the process (``coop_host``), a ``-p`` then applies to each that declares
-    it.  Returns 0 on a clean exit, 1 when a node cannot start (a bad parameter, file
-    or ROS argument: one line names it); once a node sets its attribute ``exit_code``
+    it; ``preflight(command_line, ros_arguments)`` checks them further before any node
+    exists (ParameterError).  Returns 0 on a clean exit, 1 when a node cannot start (a
+    bad parameter, file or ROS argument: one line names it); once a node sets its attribute ``exit_code``
     (not None) the process ends with the largest status set; on a signal, each node's
     method ``interrupted()``, if it has one, runs before the nodes are destroyed.  The
     nodes' loop settings are applied to this thread before it spins
@@ -142,6 +144,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
             check_parameter_file(path)
         if hosted:
             check_hosted_assignments(command_line, hosted)
+        if preflight is not None:
+            preflight(command_line, rcl_args)
     except ParameterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -83,6 +83,8 @@ CONTROLLER = "coop_controller"
 OTHERS_CHECK_PERIOD = 1.0
 #: wall seconds between two "waiting for ..." log lines
 WAITING_LOG_PERIOD = 5.0
+#: real time, before the first state: wall seconds between two looks for the controller
+WAIT_CHECK = 0.02
 #: wall seconds a diverged run waits for its last diagnostics to be acknowledged
 FINAL_DIAGNOSTICS_TIMEOUT = 1.0
 
@@ -159,8 +161,8 @@ class SimNode(Node):
             self.create_service(Trigger, f"~/{name}", self._trigger(action))
         if config.mode == "lock_step":
             self._timer = self._make_watchdog(config.command_timeout)
-        else:
-            self._timer = self.create_timer(config.shared.control_period, self._real_time_tick)
+        else:      # real time: the 1 kHz ticks once the first state is out (_real_time_wait)
+            self._timer = self.create_timer(WAIT_CHECK, self._real_time_wait)
         self.get_logger().info(
             f"{config.mode} simulation, true radius {config.true_radius} m, "
             f"{'running' if config.autostart else 'waiting for ~/start'}")
@@ -231,6 +233,8 @@ class SimNode(Node):
         self._wall_start = time.monotonic()
         if self._controller_missing() is None:
             self._publish_state()
+            if self._config.mode != "lock_step":
+                self._real_time_wait()
         return "started"
 
     def _controller_missing(self) -> str | None:
@@ -390,15 +394,26 @@ class SimNode(Node):
         if not self._diagnostics_due():      # else the state's own diagnostics are out
             self._publish_diagnostics(self._stamp())
 
+    def _real_time_wait(self) -> None:
+        """Real time, before the first state: look for the controller every WAIT_CHECK s
+        (a 1 kHz timer that only waits costs a tenth of a core); once it is there (or
+        not waited for), the first state goes out and the 1 kHz ticks start."""
+        if not self._running or self._plant.finished:
+            return
+        if self._published_ns < 0:
+            waited = self.waiting_for is not None
+            if self._controller_missing() is not None:
+                return
+            if waited:
+                self.get_logger().info("controller found: stepping")
+            self._publish_state()
+        self.destroy_timer(self._timer)
+        self._timer = self.create_timer(self._config.shared.control_period, self._real_time_tick)
+
     def _real_time_tick(self) -> None:
         started = time.perf_counter()
         items = self._inbox.take_all()
         if not self._running or self._plant.finished:
-            return
-        if self.waiting_for is not None or self._published_ns < 0:
-            if self._controller_missing() is None:   # its first state out, the steps follow
-                self.get_logger().info("controller found: stepping")
-                self._publish_state()
             return
         self._advance(self._take_command(items) if items else None)
         self._tick_us.append((time.perf_counter() - started) * 1e6)
