@@ -266,6 +266,16 @@ def test_ros_arguments_end_at_a_double_dash_and_the_help_says_so(tmp_path):
         assert "follow --ros-args and run until '--' or the end of the line" in text, command
 
 
+@pytest.mark.parametrize("reader", ["head -1", "true"], ids=["head", "reads_nothing"])
+def test_info_into_a_reader_that_stops_early_ends_quietly(bag, reader):
+    """``coop_bag info BAG | head -1``, or into a reader gone before the first line
+    (``true``, which always closes the pipe first): status 0, no BrokenPipeError."""
+    result = subprocess.run(f"'{COOP_BAG}' info '{bag}' | {reader}; exit ${{PIPESTATUS[0]}}",
+                            shell=True, executable="/bin/bash", env=ros_env(), capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+
+
 def test_only_record_and_play_take_ros_arguments(bag, tmp_path):
     assert_one_line_error(run_cli("info", str(bag), "--ros-args", "-r", "a:=b"),
                           "info takes no ROS arguments")

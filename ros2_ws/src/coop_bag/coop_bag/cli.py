@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -418,7 +419,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _animate(args)
         if args.command == "recover":
             return _recover(args)
-        return _info(args)
+        try:
+            code = _info(args)
+            sys.stdout.flush()
+            return code
+        except BrokenPipeError:  # the reader went away (``coop_bag info | head``): all is said
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
     except BagError as exc:
         print(f"coop_bag {args.command}: error: {exc}", file=sys.stderr)
         return 1
