@@ -81,7 +81,10 @@ def test_case_study_run_in_real_time_passes_with_the_motion_starting_with_the_ru
     (["sim", "planner"], "unknown node 'planner'"),
     (["sim", "controller", "sim"], "a node is named twice: sim controller sim"),
     (["sim", "ik", "--ros-args", "-p", "kp:=[1.0]"],
-     "unknown parameter 'kp': none of the hosted nodes (coop_sim, coop_ik) declares it"),
+     "unknown parameter 'kp': none of the hosted nodes (coop_sim, coop_ik) declares it ("),
+    (["sim", "ik", "--ros-args", "-p", "duraton:=1.0"],
+     "unknown parameter 'duraton': none of the hosted nodes (coop_sim, coop_ik) declares it "
+     "(did you mean 'duration'?)"),
     (["sim", "controller", "--ros-args", "-p", "control_law:=nope"],
      "parameter 'control_law': unknown control law 'nope'"),
     (["sim", "ik", "--ros-args", "-p", "mode:=real_time"],
@@ -89,7 +92,7 @@ def test_case_study_run_in_real_time_passes_with_the_motion_starting_with_the_ru
     (["sim", "controller", "--ros-args", "-r", "__node:=foo"],
      "-r __node:=foo would give every hosted node that name"),
     (["sim", "--ros-args", "-p", "duration:=-1.0"], "'duration' (-p) must"),
-], ids=["none", "unknown", "twice", "undeclared_p", "unknown_law", "ik_on_clock", "rename_all",
+], ids=["none", "unknown", "twice", "undeclared_p", "misspelt_p", "unknown_law", "ik_on_clock", "rename_all",
         "bad_value"])
 def test_a_bad_host_command_line_is_one_line_and_status_1(argv, message):
     result = subprocess.run([str(venv_executable("coop_host")), *argv], capture_output=True,

@@ -13,6 +13,7 @@ changes, refusal counts.
 """
 from __future__ import annotations
 
+import difflib
 import sys
 import weakref
 from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
@@ -52,10 +53,13 @@ def register_command_line(context: Any, command_line: CommandLineParameters,
 def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequence[str]) -> None:
     """A ``-p`` on the command line of several nodes in one process applies to each of
     ``sections`` that declares it: one none of them declares is a ParameterError."""
+    known = sorted({p.name for section in sections for p in schema.parameters_of(section)})
     for kind, value in command_line.sources:
         if kind == "param" and all(schema.unknown_keys(section, [value[0]]) for section in sections):
+            close = difflib.get_close_matches(value[0], known, n=1, cutoff=0.6)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
             raise ParameterError(f"-p: unknown parameter '{value[0]}': none of the hosted nodes "
-                                 f"({', '.join(sections)}) declares it (docs/parameters.md)")
+                                 f"({', '.join(sections)}) declares it{hint} (docs/parameters.md)")
 
 
 def descriptor(parameter: schema.Parameter, section: str) -> ParameterDescriptor:
