@@ -146,8 +146,7 @@ def run_facts(bag: BagFile, info: RunInfo, steady_object_error: Sequence[float] 
         try:
             simulated = float(reported)
         except ValueError:
-            raise BagError(f"{source}: {SIM_STATUS} diagnostics value simulated_time must be a "
-                           f"number, got {reported!r}") from None
+            simulated = float("nan")
         if not 0.0 <= simulated < float("inf"):
             raise BagError(f"{source}: {SIM_STATUS} diagnostics value simulated_time must be a "
                            f"finite number >= 0, got {reported!r}")

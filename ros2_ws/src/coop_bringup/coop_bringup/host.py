@@ -78,8 +78,9 @@ def _node_names(argv: list[str]) -> list[str]:
 
 
 def _resolved(command_line: CommandLineParameters, section: str) -> dict[str, Any]:
-    """The values ``section``'s node will start with (schema defaults, files, ``-p``),
-    each checked as the node would check it (ParameterError naming it and its source)."""
+    """The values ``section``'s node will start with (schema defaults, files, ``-p``,
+    with ROS's own such as ``use_sim_time`` where given), each checked as the node
+    would check it (ParameterError naming it and its source)."""
     from coop_ros.parameters import check_values
     given = command_line.resolve(section)
     for name, (value, source) in given.items():
@@ -107,8 +108,7 @@ def preflight(sections: list[str], command_line: CommandLineParameters, ros_argu
     if sim and controller and sim["mode"] != controller["mode"]:
         raise ParameterError(f"the simulator runs {sim['mode']} and the controller "
                              f"{controller['mode']}: give both the same mode (-p mode:=...)")
-    if sim and ik and sim["mode"] == "real_time" and command_line.resolve("coop_ik").get(
-            "use_sim_time", (True,))[0] is not False:
+    if sim and ik and sim["mode"] == "real_time" and ik.get("use_sim_time", True) is not False:
         raise ParameterError("a real-time simulator stamps its states on the wall clock: the IK "
                              "must not follow /clock (-p use_sim_time:=false)")
     settings = {s: LoopSettings.from_parameters(v) for s, v in values.items()
