@@ -255,6 +255,36 @@ def test_bad_ros_arguments_are_one_line_errors_before_anything_starts(bag, tmp_p
     assert not out.exists()
 
 
+@pytest.mark.parametrize("command", ["record", "play"])
+@pytest.mark.parametrize("name, words", [
+    ("bogus", ["-p bogus: unknown parameter of coop_", "it has use_sim_time"]),
+    ("use_sim_tim", ["did you mean 'use_sim_time'?"]),
+    ("duration", ["-p duration: unknown parameter", "coop_bag's options, see --help"]),
+])
+def test_a_parameter_the_node_does_not_have_is_refused_not_dropped(bag, tmp_path, command,
+                                                                     name, words):
+    """rcl drops a -p no node declares without a word: the recording would not be what
+    the user asked for."""
+    out = tmp_path / "bag"
+    head = ["record", "-o", str(out)] if command == "record" else ["play", str(bag)]
+    line = assert_one_line_error(run_cli(*head, "--ros-args", "-p", f"{name}:=1"), *words)
+    assert line.startswith(f"coop_bag {command}: error: ")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("options, words", [
+    (["--law", "objct_space"], ["--law 'objct_space': unknown law", "known: joint_space, "
+                                "object_space, object_space_force", "install its package"]),
+    (["--law", "joint_space", "--switch-at", "1", "--switch-to", "nope"],
+     ["--switch-to 'nope': unknown law"]),
+])
+def test_record_refuses_a_law_no_controller_knows(tmp_path, options, words):
+    """The law names the run in `analyze`: a typo would name it wrongly for good."""
+    out = tmp_path / "bag"
+    assert_one_line_error(run_cli("record", "-o", str(out), *options), *words)
+    assert not out.exists()
+
+
 def test_ros_arguments_end_at_a_double_dash_and_the_help_says_so(tmp_path):
     out = tmp_path / "bag"
     result = run_cli("record", "-o", str(out), "--topics", "/bag_options/none", "--ros-args",

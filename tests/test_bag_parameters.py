@@ -210,6 +210,10 @@ def test_resolved_values_make_a_ros_2_parameter_file_with_the_controllers_model(
     ("- a list\n", "expected a mapping of node sections, got list"),
     ("coop_sim:\n  true_radius: 0.1\n", "section 'coop_sim' has no 'ros__parameters' mapping"),
     ("coop_sim:\n  ros__parameters:\n    true_radius: 0.1\n", "is missing"),
+    ("coop_sim:\n  ros__parameters:\n    duraton: 2.0\n",        # named before what is missing
+     "unknown parameter 'duraton' in section 'coop_sim' (did you mean 'duration'?)"),
+    ("coop_simm:\n  ros__parameters:\n    duration: 2.0\n",
+     "unknown section 'coop_simm' (did you mean 'coop_sim'?)"),
 ])
 def test_a_bad_params_file_is_one_line_before_anything_exists(tmp_path, content, cause):
     path = tmp_path / "bad.yaml"

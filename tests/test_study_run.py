@@ -4,7 +4,6 @@ study; an interrupted study resumes without recomputing its finished cases and e
 with the rows of an uninterrupted one; every bad option is one line and writes nothing."""
 from __future__ import annotations
 
-import importlib.metadata
 import json
 import math
 import os
@@ -382,8 +381,3 @@ def test_a_reader_that_closes_the_output_early_gets_no_traceback(tmp_path, study
         os.close(write_end)
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
     assert pq.read_table(out / "results.parquet").num_rows == 2      # the study itself finished
-
-
-def test_coop_study_console_script_is_declared():
-    scripts = importlib.metadata.entry_points(group="console_scripts", name="coop_study")
-    assert [ep.value for ep in scripts] == ["coop_bringup.study_cli:main"]

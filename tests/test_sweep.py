@@ -3,7 +3,6 @@ small grid and short runs (0.8 s: the motion, 0.5 s, and a little settling) to k
 from __future__ import annotations
 
 import csv
-import importlib.metadata
 import json
 
 import pytest
@@ -110,13 +109,53 @@ def test_cli_runs_a_grid_quietly_when_not_on_a_terminal(tmp_path, capsys):
     assert len(_read_csv(tmp_path / "sweep.csv")) == 2
 
 
-def test_coop_sweep_console_script_is_declared():
-    scripts = importlib.metadata.entry_points(group="console_scripts", name="coop_sweep")
-    assert [ep.value for ep in scripts] == ["coop_bringup.sweep_cli:main"]
-
-
 def test_slope_is_fitted_on_stable_points_near_zero_radius_error():
     rows = [dict(law="a", gain_scale=1.0, radius_error_mm=dr, status="ok", stable=True,
                  internal_force_normal=56.0 * dr + 3.0) for dr in (-5.0, -2.5, 0.0, 2.5, 5.0)]
     rows[-1]["internal_force_normal"] = 1e6          # outside |dr| <= 2.5: ignored
     assert internal_force_slopes(rows)["a"]["1"] == pytest.approx(56.0)
+
+
+def test_ctrl_c_stops_the_sweep_quietly_and_a_rerun_goes_on_from_its_cache(tmp_path):
+    """Ctrl-C at the terminal (SIGINT to the whole group, workers included) while points
+    are computed: the running points end, exit 130 with one line saying where they are
+    kept, no worker's traceback (before: one per worker still starting), no process left;
+    the same command then takes those points from the cache."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from test_bag_helpers import VENV_BIN, ros_env, wait_for
+
+    out = tmp_path / "sweep"
+    command = [str(VENV_BIN / "coop_sweep"), "--out", str(out), "--laws", "joint_space",
+               "--radius-errors=0,1,2,3,4,5,6,7,8,9,10,11", "--gain-scales", "0.5,1,2",
+               "--duration", str(DURATION), "--jobs", "2", "--no-plots"]
+    sweeping = subprocess.Popen(command, env=ros_env(), start_new_session=True, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert wait_for(lambda: len(list(out.glob("cache/*"))) >= 2 or sweeping.poll() is not None,
+                        120), "no point was cached"
+        os.killpg(sweeping.pid, signal.SIGINT)
+        _, err = sweeping.communicate(timeout=60)
+    finally:
+        if sweeping.poll() is None:
+            os.killpg(sweeping.pid, signal.SIGKILL)
+            sweeping.communicate()
+    assert sweeping.returncode == 130, err
+    assert err.strip() == (f"coop_sweep: interrupted; the points done are cached in {out}/cache: "
+                           f"the same command goes on from them"), err
+    def group_gone() -> bool:
+        try:
+            os.killpg(sweeping.pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+    left = lambda: subprocess.run(["ps", "-o", "pid,stat,args", "-g", str(sweeping.pid)],
+                                  capture_output=True, text=True).stdout
+    assert wait_for(group_gone, 10), left()           # no worker is left behind
+    cached = len(list(out.glob("cache/*")))
+    again = subprocess.run(command, env=ros_env(), capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert f"36 points ({36 - cached} computed, {cached} from the cache)" in again.stdout

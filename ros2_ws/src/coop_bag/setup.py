@@ -18,7 +18,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'coop_bag = coop_bag.cli:main'
+            'coop_bag = coop_ros.console:coop_bag'
         ],
     },
 )

@@ -21,10 +21,10 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'case_study = coop_bringup.case_study:main',
-            'coop_sweep = coop_bringup.sweep_cli:main',
-            'coop_study = coop_bringup.study_cli:main',
-            'coop_host = coop_bringup.host:main',
+            'case_study = coop_ros.console:case_study',
+            'coop_sweep = coop_ros.console:coop_sweep',
+            'coop_study = coop_ros.console:coop_study',
+            'coop_host = coop_ros.console:coop_host',
         ],
     },
 )

@@ -18,7 +18,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'controller_node = coop_control.controller_node:main'
+            'controller_node = coop_ros.console:controller_node'
         ],
     },
 )

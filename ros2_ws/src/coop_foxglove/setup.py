@@ -21,7 +21,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'foxglove_bridge = coop_foxglove.bridge:main'
+            'foxglove_bridge = coop_ros.console:foxglove_bridge'
         ],
     },
 )

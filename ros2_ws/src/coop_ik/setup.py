@@ -18,7 +18,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ik_node = coop_ik.ik_node:main'
+            'ik_node = coop_ros.console:ik_node'
         ],
     },
 )

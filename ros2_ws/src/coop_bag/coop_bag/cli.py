@@ -215,15 +215,27 @@ def _spin_until(node: object, done: Callable[[], bool], stop: threading.Event,
         executor.shutdown()
 
 
-def _ros_init(ros_args: list[str]) -> None:
+def _ros_init(ros_args: list[str], node_name: str) -> None:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
     from coop_ros.dds import use_project_profile
 
-    check_ros_args(ros_args)
+    check_ros_args(ros_args, node_name)
     use_project_profile()
     rclpy.init(args=["coop_bag", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+
+
+def _check_laws(*names: str | None) -> None:
+    """BagError unless each name given is a law the controller knows (a plugin's too)."""
+    from coop_control.laws import available_laws
+
+    laws = available_laws()
+    for option, name in zip(("--law", "--switch-to"), names):
+        if name is not None and name not in laws:
+            known = ", ".join(sorted(laws))
+            raise BagError(f"{option} {name!r}: unknown law; known: {known} "
+                           "(a law of your own: install its package; README, 'Tutorial: add a law')")
 
 
 def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
@@ -233,7 +245,7 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
 
     from .losses import describe
     from .provenance import read_parameters_file
-    from .recorder import Recorder
+    from .recorder import NODE_NAME, Recorder
 
     parameters = None if args.params_file is None else read_parameters_file(args.params_file)
     period = None if args.params_file is None else load_parameter_file(args.params_file).get("control_period")
@@ -250,10 +262,11 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
     if args.switch_at is not None and args.duration is not None and args.switch_at > args.duration:
         raise BagError(f"--switch-at must lie in [0, {args.duration}] (the --duration), "
                        f"got {args.switch_at}")
+    _check_laws(args.law, args.switch_to)
     switches = [] if args.switch_at is None else [(args.switch_at, args.switch_to)]
     custom.update(run_custom_data(args.duration, switches))
     stop = _install_stop_handlers()
-    _ros_init(ros_args)
+    _ros_init(ros_args, NODE_NAME)
     try:
         recorder = Recorder(args.output, topics=args.topics, law=args.law, custom_data=custom,
                             use_sim_time=args.use_sim_time, compression=args.compression,
@@ -289,7 +302,7 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
 def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
     import rclpy
 
-    from .player import ANSWER_TOPIC, DEFAULT_ANSWER_TIMEOUT, Player, parse_remaps
+    from .player import ANSWER_TOPIC, DEFAULT_ANSWER_TIMEOUT, NODE_NAME, Player, parse_remaps
 
     remap = parse_remaps(args.remap)
     if not args.lock_step:
@@ -303,7 +316,7 @@ def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
         "answer_timeout": (DEFAULT_ANSWER_TIMEOUT if args.answer_timeout is None
                            else args.answer_timeout)}
     stop = _install_stop_handlers()
-    _ros_init(ros_args)
+    _ros_init(ros_args, NODE_NAME)
     try:
         player = Player(args.bag, rate=args.rate, start_offset=args.start_offset,
                         topics=args.topics, remap=remap, clock=not args.no_clock,
@@ -314,11 +327,11 @@ def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
             published = sum(player.published.values())
             failure, done, wall = player.failure, player.done, player.wall_s
             player.destroy_node()
+        stopped = "" if done else " (interrupted)"
         if not args.lock_step:
-            print(f"published {published} messages", file=sys.stderr)
+            print(f"published {published} messages{stopped}", file=sys.stderr)
         else:
             took = "" if wall is None else f" in {wall:.2f} s"
-            stopped = "" if done else " (interrupted)"
             print(f"published {published} messages{took}{stopped}; {player.answered} of "
                   f"{player.states} joint_states answered on {player.answer_topic}",
                   file=sys.stderr)

@@ -24,7 +24,8 @@ from typing import TYPE_CHECKING, Any, Mapping
 import yaml
 from mcap.records import Attachment
 
-from coop_model.parameters import CaseStudyParameters, ParameterError, node_sections, read_parameter_text
+from coop_model.parameters import (CaseStudyParameters, ParameterError, check_sections, node_sections,
+                                   read_parameter_text)
 
 from .checks import path_argument
 from .errors import BagError
@@ -70,9 +71,17 @@ def controller_parameters(sections: Mapping[str, Mapping[str, Any]],
         raise BagError(f"{source}: {exc} (in {CONTROLLER_NODE} merged over /**)") from None
 
 
-def check_parameters(text: str, source: str) -> CaseStudyParameters:
-    """The nominal parameters of a parameter file's text (BagError naming ``source``)."""
-    return controller_parameters(parse_parameters(text, source), source)
+def check_parameters(text: str, source: str, strict: bool = False) -> CaseStudyParameters:
+    """The nominal parameters of a parameter file's text (BagError naming ``source``).
+    ``strict`` (a file to record): a section or key no node knows is refused first,
+    named; a bag's own file, perhaps from an older version, is read as it is."""
+    sections = parse_parameters(text, source)
+    if strict:
+        try:
+            check_sections(sections, source)
+        except ParameterError as exc:
+            raise BagError(str(exc)) from None
+    return controller_parameters(sections, source)
 
 
 def read_parameters_file(path: str | Path) -> str:
@@ -84,7 +93,7 @@ def read_parameters_file(path: str | Path) -> str:
     except (OSError, UnicodeDecodeError) as exc:
         reason = getattr(exc, "strerror", None) or exc
         raise BagError(f"{source}: cannot read it ({reason})") from None
-    check_parameters(text, source)
+    check_parameters(text, source, strict=True)
     return text
 
 

@@ -12,7 +12,7 @@ from typing import Sequence
 
 from .errors import BagError
 
-__all__ = ["split_ros_args", "check_ros_args", "ROS_ARGS_HELP"]
+__all__ = ["split_ros_args", "check_ros_args", "ROS_ARGS_HELP", "NODE_PARAMETERS"]
 
 ROS_ARGS_HELP = ("ROS arguments for the node (-r FROM:=TO, -p NAME:=VALUE, --params-file FILE, "
                  "--log-level LEVEL, -e ENCLAVE) follow --ros-args and run until '--' or the end "
@@ -36,11 +36,32 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     return own, ros
 
 
-def check_ros_args(ros_args: Sequence[str]) -> None:
-    """BagError (one line) unless rcl takes every one of ``ros_args``."""
+#: the parameters of coop_bag's nodes: rclpy's own (the options are coop_bag's)
+NODE_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
+    """BagError (one line) unless rcl takes every one of ``ros_args`` and each ``-p``
+    names a parameter of the node (rcl would drop any other silently)."""
+    import difflib
+
     from rclpy.impl.implementation_singleton import rclpy_implementation as rcl
     from rclpy.utilities import remove_ros_args
 
+    from coop_model.command_line import split_ros_arguments
+    from coop_model.parameters import ParameterError
+
+    try:
+        _, command_line = split_ros_arguments(["coop_bag", *ros_args])
+    except ParameterError as exc:
+        raise BagError(f"bad ROS arguments: {exc}") from None
+    for kind, value in command_line.sources:
+        if kind == "param" and value[0] not in NODE_PARAMETERS:
+            close = difflib.get_close_matches(value[0], NODE_PARAMETERS, n=1, cutoff=0.6)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise BagError(f"-p {value[0]}: unknown parameter of {node_name} ({hint}it has "
+                           f"{' and '.join(NODE_PARAMETERS)}; the rest are coop_bag's "
+                           f"options, see --help)")
     try:
         remove_ros_args(["coop_bag", *ros_args])
     except rcl.UnknownROSArgsError as exc:

@@ -69,7 +69,7 @@ def check_bag_options(path: str | Path, *, compression: str = "zstd",
     root, and /proc looks writable) and a disk with less than ``min_free_bytes`` free."""
     path = path_argument(path, "output", "a new bag directory")
     if parameters_yaml is not None:
-        check_parameters(parameters_yaml, "parameters_yaml")
+        check_parameters(parameters_yaml, "parameters_yaml", strict=True)
     if compression not in available_compressions():
         raise BagError(f"compression {compression!r} not available; "
                        f"choose one of {', '.join(available_compressions())}")

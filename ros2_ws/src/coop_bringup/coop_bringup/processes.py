@@ -1,11 +1,36 @@
-"""Stopping the node processes a runner, a benchmark or a test started."""
+"""Starting worker processes that leave Ctrl-C to their parent, and stopping the node
+processes a runner, a benchmark or a test started."""
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
-from typing import Iterable
+from typing import Iterable, Iterator
 
-__all__ = ["stop_processes"]
+__all__ = ["stop_processes", "sigint_blocked", "pool_worker_start"]
+
+
+def pool_worker_start() -> None:
+    """A pool worker's start: SIGINT ignored (its parent handles Ctrl-C), and SIGKILL
+    when the parent dies (Linux), so that a killed study or sweep leaves no workers."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):   # not Linux: the workers end with their queue
+        pass
+
+
+@contextlib.contextmanager
+def sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in the calling thread while the block runs: processes started in it
+    inherit the mask and never see a Ctrl-C at the terminal (their parent stops them,
+    without a traceback from each); a Ctrl-C meanwhile reaches the caller afterwards."""
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def stop_processes(processes: Iterable[subprocess.Popen], timeout: float = 10.0,

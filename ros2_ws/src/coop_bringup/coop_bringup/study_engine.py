@@ -39,6 +39,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Sequence
 
+from .processes import pool_worker_start, sigint_blocked
 from .study_case import CaseResult, CaseTask, error_result, run_case
 
 __all__ = ["ENGINES", "EngineError", "LocalEngine", "DaskEngine", "open_engine",
@@ -60,17 +61,6 @@ Done = Callable[[CaseResult], None]
 
 class EngineError(RuntimeError):
     """An engine that cannot start (e.g. no scheduler at the address)."""
-
-
-def _ignore_sigint() -> None:
-    """A pool worker's start: SIGINT ignored (the study handles Ctrl-C), and SIGKILL
-    when the study's process dies (Linux), so that a killed study leaves no workers."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):   # not Linux: the workers end with their queue
-        pass
 
 
 def _connect(client_class, address: str):
@@ -144,13 +134,14 @@ class LocalEngine:
         import multiprocessing
         context = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                                   initializer=_ignore_sigint)
+                                   initializer=pool_worker_start)
         flight: dict[Future, CaseTask] = {}
         try:
             while queue or flight:
                 while queue and len(flight) < jobs:
                     task = queue.pop(0)
-                    flight[pool.submit(run_case, task)] = task
+                    with sigint_blocked():      # a submit may spawn a worker
+                        flight[pool.submit(run_case, task)] = task
                 finished, _ = wait(list(flight), return_when=FIRST_COMPLETED)
                 broken = []
                 for future in finished:

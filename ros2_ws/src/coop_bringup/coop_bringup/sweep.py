@@ -65,6 +65,7 @@ from coop_model.verdict import VerdictThresholds
 
 from .closed_loop import CaseStudyTask
 from .config import parameter_file
+from .processes import pool_worker_start, sigint_blocked
 from .sweep_outputs import internal_force_slopes, replace_file, write_csv, write_plots
 from .sweep_point import (CSV_FIELDS, FAILED_STATUSES, STATUSES, STEADY_SPAN, blank_row,
                           effort_limit, point_setup, run_point)
@@ -172,6 +173,7 @@ def _cache_name(law: str, dr_mm: float, scale: float, digest: str) -> str:
 
 
 def _worker_init(params_file: str, duration: float) -> None:
+    pool_worker_start()
     point_setup(params_file, duration)      # plan the reference once per worker
 
 
@@ -418,11 +420,13 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
             return
         import multiprocessing
         context = multiprocessing.get_context("spawn")   # safe beside threads (rclpy)
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                                 initializer=_worker_init,
-                                 initargs=(params_file, grid.duration)) as pool:
-            futures = {pool.submit(run_point, params_file, *point, *args): point
-                       for point in todo}
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                                   initializer=_worker_init,
+                                   initargs=(params_file, grid.duration))
+        try:
+            with sigint_blocked():          # the workers are spawned by the submits
+                futures = {pool.submit(run_point, params_file, *point, *args): point
+                           for point in todo}
             for future in as_completed(futures):
                 point = futures[future]
                 try:
@@ -432,6 +436,8 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
                     row.update(status="error",
                                message=f"worker failed: {type(exc).__name__}: {exc}")
                 finish(point, row)
+        finally:                            # Ctrl-C: the running points end, no new one
+            pool.shutdown(wait=True, cancel_futures=True)
     finally:
         if bar is not None:
             bar.close()

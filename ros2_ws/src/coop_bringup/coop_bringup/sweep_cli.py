@@ -127,6 +127,10 @@ def main_sweep(argv: Sequence[str] | None = None) -> int:
     except SweepError as exc:
         print(f"coop_sweep: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"coop_sweep: interrupted; the points done are cached in {args.out}/cache: "
+              f"the same command goes on from them", file=sys.stderr)
+        return 130
     _report(result)
     return 0
 

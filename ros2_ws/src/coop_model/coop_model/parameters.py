@@ -26,6 +26,7 @@ __all__ = [
     "read_parameter_document",
     "read_parameter_text",
     "check_parameter_file",
+    "check_sections",
     "node_sections",
     "require_scalar",
     "require_vector",
@@ -147,12 +148,19 @@ def check_parameter_file(path: str | Path, node_name: str | None = None,
     (:mod:`coop_model.schema`): the error names every unknown one, with the new name of
     a renamed parameter or the nearest known name.  A section of ``node_name`` (a
     renamed node) may hold any parameter of any node."""
+    check_sections(read_parameter_document(path), f"parameter file {path}", node_name, namespace)
+
+
+def check_sections(sections: Mapping[str, Mapping[str, Any]], source: str,
+                   node_name: str | None = None, namespace: str = "/") -> None:
+    """:func:`check_parameter_file` on a parameter file's sections ({section: flattened
+    parameters}) read from ``source`` (named in the error)."""
     import difflib
 
     from . import schema
     own = set(node_sections(node_name, namespace)) if node_name else set()
     problems: list[str] = []
-    for section, values in read_parameter_document(path).items():
+    for section, values in sections.items():
         bare = section.rstrip("/").split("/")[-1]    # /**/coop_sim, /robot2/coop_sim: coop_sim
         if section == "/**" or section in own:
             problems += schema.unknown_keys("/**", values)
@@ -163,7 +171,7 @@ def check_parameter_file(path: str | Path, node_name: str | None = None,
             problems.append(f"unknown section '{section}'" + (f" (did you mean '{close[0]}'?)"
                                                                if close else ""))
     if problems:
-        raise ParameterError(f"parameter file {path}: " + "; ".join(problems))
+        raise ParameterError(f"{source}: " + "; ".join(problems))
 
 
 def _lookup(params: Mapping[str, Any], key: str) -> Any:
