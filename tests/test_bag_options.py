@@ -10,6 +10,7 @@ no message; `play` refuses a start offset beyond the bag's duration."""
 from __future__ import annotations
 
 import math
+import shutil
 import signal
 import subprocess
 from pathlib import Path
@@ -269,6 +270,41 @@ def test_a_parameter_the_node_does_not_have_is_refused_not_dropped(bag, tmp_path
     head = ["record", "-o", str(out)] if command == "record" else ["play", str(bag)]
     line = assert_one_line_error(run_cli(*head, "--ros-args", "-p", f"{name}:=1"), *words)
     assert line.startswith(f"coop_bag {command}: error: ")
+    assert not out.exists()
+
+
+def test_a_parameter_for_another_node_is_left_to_it_and_one_for_the_recorder_is_checked(tmp_path):
+    """rcl's node-scoped form: ``-p NODE:name:=value`` sets ``name`` on NODE only."""
+    out = tmp_path / "bag"
+    line = assert_one_line_error(run_cli("record", "-o", str(out), "--ros-args", "-p",
+                                         "coop_recorder:bogus:=1"), "-p coop_recorder:bogus")
+    assert not out.exists()
+    for assignment in ("coop_recorder:use_sim_time:=true", "coop_sim:bogus:=1"):
+        done = run_cli("record", "-o", str(out), "--stop-after", "0.3", "--ros-args", "-p",
+                       assignment)
+        assert done.returncode == 0 and (out / "metadata.yaml").is_file(), (assignment, done.stderr)
+        shutil.rmtree(out)
+
+
+def test_play_refuses_to_follow_the_clock_it_publishes(bag):
+    """Before: `play --ros-args -p use_sim_time:=true` waited for its own /clock, for
+    good and without a word."""
+    assert_one_line_error(run_cli("play", str(bag), "--ros-args", "-p", "use_sim_time:=true"),
+                          "coop_player paces the bag on the wall clock",
+                          "use_sim_time:=true would wait for a /clock that never comes")
+
+
+@pytest.mark.parametrize("options, words", [
+    (["--use-sim-time", "--ros-args", "-p", "use_sim_time:=false"],
+     ["--use-sim-time and -p use_sim_time:=false contradict each other"]),
+    (["--law", "joint_space", "--switch-at", "1", "--switch-to", "joint_space"],
+     ["--switch-to joint_space: that law is already running (--law)"]),
+    (["--params-file", "a.yaml", "--params-file", "b.yaml"],
+     ["--params-file is given twice (a.yaml and b.yaml): give one"]),
+])
+def test_record_refuses_contradicting_options(tmp_path, options, words):
+    out = tmp_path / "bag"
+    assert_one_line_error(run_cli("record", "-o", str(out), *options), *words)
     assert not out.exists()
 
 

@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from test_bag_helpers import assert_one_line_error, run_cli
+from coop_bringup.config import parameter_file as default_parameter_file
 from coop_bag.analysis import metrics_from_series, nominal_model
 from coop_bag.errors import BagError
 from coop_bag.provenance import check_parameters, parameter_file_text
@@ -202,6 +203,32 @@ def test_resolved_values_make_a_ros_2_parameter_file_with_the_controllers_model(
     nominal = check_parameters(path.read_text(), str(path))
     assert nominal.arm.link_lengths.tolist() == [0.55, 0.3, 0.1]
     assert nominal.initial_object_pose.tolist() == [0.5, 0.55, 0.0]
+
+
+@pytest.mark.parametrize("edit, cause", [
+    (("control_law: joint_space", "control_law: bogus"), "parameter 'control_law' (--params-file"),
+    (("kd: [25.0,", "kd: [25,"), "must be a list of floats"),
+    (("    duration: 0.0", "    duration: -5.0"), "parameter 'duration' (--params-file"),
+    (("mode: lock_step", "mode: lockstep"), "must be one of lock_step, real_time"),
+])
+def test_record_checks_every_value_of_the_params_file_as_its_node_would(tmp_path, edit, cause):
+    """Before: only the controller's model was built from it, so a file no node would
+    start with went into the bag as the run's parameters."""
+    path = tmp_path / "edited.yaml"
+    text = default_parameter_file().read_text()
+    assert edit[0] in text
+    path.write_text(text.replace(edit[0], edit[1], 1))
+    out = tmp_path / "rec"
+    assert_one_line_error(run_cli("record", "-o", str(out), "--params-file", str(path)),
+                          "coop_bag record: error:", cause)
+    assert not out.exists()
+
+
+def test_a_partial_params_file_is_told_to_be_complete(tmp_path):
+    path = tmp_path / "overlay.yaml"
+    path.write_text("coop_controller:\n  ros__parameters:\n    control_law: object_space\n")
+    assert_one_line_error(run_cli("record", "-o", str(tmp_path / "rec"), "--params-file", str(path)),
+                          "is missing", "the file must hold every parameter", "case_study.yaml")
 
 
 @pytest.mark.parametrize("content, cause", [

@@ -118,9 +118,9 @@ def test_slope_is_fitted_on_stable_points_near_zero_radius_error():
 
 def test_ctrl_c_stops_the_sweep_quietly_and_a_rerun_goes_on_from_its_cache(tmp_path):
     """Ctrl-C at the terminal (SIGINT to the whole group, workers included) while points
-    are computed: the running points end, exit 130 with one line saying where they are
-    kept, no worker's traceback (before: one per worker still starting), no process left;
-    the same command then takes those points from the cache."""
+    are computed: it says it stops, the running points end, exit 130 with a line saying
+    where they are kept, no worker's traceback (before: one per worker still starting),
+    no process left; the same command then takes those points from the cache."""
     import os
     import signal
     import subprocess
@@ -144,8 +144,10 @@ def test_ctrl_c_stops_the_sweep_quietly_and_a_rerun_goes_on_from_its_cache(tmp_p
             os.killpg(sweeping.pid, signal.SIGKILL)
             sweeping.communicate()
     assert sweeping.returncode == 130, err
-    assert err.strip() == (f"coop_sweep: interrupted; the points done are cached in {out}/cache: "
-                           f"the same command goes on from them"), err
+    assert err.strip().splitlines() == [
+        "coop_sweep: stopping once the points in flight end (Ctrl-C again: at once)",
+        f"coop_sweep: interrupted; the points done are cached in {out}/cache: the same "
+        f"command goes on from them"], err
     def group_gone() -> bool:
         try:
             os.killpg(sweeping.pid, 0)
@@ -159,3 +161,18 @@ def test_ctrl_c_stops_the_sweep_quietly_and_a_rerun_goes_on_from_its_cache(tmp_p
     again = subprocess.run(command, env=ros_env(), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     assert f"36 points ({36 - cached} computed, {cached} from the cache)" in again.stdout
+
+
+def test_a_reader_that_stops_early_ends_the_report_quietly(tmp_path):
+    """`coop_sweep ... | head -1`: before, a BrokenPipeError traceback and exit 1."""
+    import subprocess
+
+    from test_bag_helpers import VENV_BIN, ros_env
+
+    command = (f"{VENV_BIN / 'coop_sweep'} --out {tmp_path / 'sweep'} --laws joint_space "
+               f"--radius-errors=0,5 --gain-scales 1 --duration {DURATION} --jobs 1 --no-plots "
+               f"| head -c 1")
+    done = subprocess.run(["bash", "-o", "pipefail", "-c", command], env=ros_env(),
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert done.stdout == "c"

@@ -28,13 +28,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import sys
 import threading
 import time
 from typing import Callable, NoReturn, Sequence
 
+from coop_model.stdout import reader_may_leave
 from coop_model.verdict import add_threshold_arguments, thresholds_from_arguments
 
 from .animate import DEFAULT_FPS, DEFAULT_HEIGHT, DEFAULT_SPEED, FPS, PIXELS, SPEED
@@ -42,7 +42,7 @@ from .checks import (ANSWER_TIMEOUT, CHUNK_INTERVAL, CHUNK_SIZE, QUEUE_DEPTH, RA
                      START_DELAY, START_OFFSET, SWITCH_TIME, Range)
 from .errors import BagError
 from .metadata import run_custom_data
-from .rosargs import ROS_ARGS_HELP, check_ros_args, split_ros_args
+from .rosargs import ROS_ARGS_HELP, assigned, check_ros_args, split_ros_args
 
 __all__ = ["main", "build_parser"]
 
@@ -53,6 +53,16 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Once(argparse.Action):
+    """An option that may be given once (a second would silently replace the first)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        if getattr(namespace, self.dest) is not None:
+            parser.error(f"{option_string} is given twice ({getattr(namespace, self.dest)} and "
+                         f"{values}): give one")
+        setattr(namespace, self.dest, values)
 
 
 def _number(limit: Range) -> Callable[[str], float]:
@@ -90,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
                           f"custom_data coop.switches); {SWITCH_TIME.describe()}, "
                           "at most --duration")
     rec.add_argument("--switch-to", metavar="LAW", help="law switched to at --switch-at")
-    rec.add_argument("--params-file", metavar="FILE",
+    rec.add_argument("--params-file", metavar="FILE", action=_Once,
                      help="the run's resolved ROS 2 parameter file, stored in the bag as the "
                           "attachment parameters.yaml (analyze takes the run's nominal model "
                           "from it)")
@@ -263,6 +273,12 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
         raise BagError(f"--switch-at must lie in [0, {args.duration}] (the --duration), "
                        f"got {args.switch_at}")
     _check_laws(args.law, args.switch_to)
+    if args.switch_to is not None and args.switch_to == args.law:
+        raise BagError(f"--switch-to {args.switch_to}: that law is already running (--law)")
+    check_ros_args(ros_args, NODE_NAME)
+    if args.use_sim_time and assigned(ros_args, NODE_NAME, "use_sim_time") is False:
+        raise BagError("--use-sim-time and -p use_sim_time:=false contradict each other: "
+                       "give one of them")
     switches = [] if args.switch_at is None else [(args.switch_at, args.switch_to)]
     custom.update(run_custom_data(args.duration, switches))
     stop = _install_stop_handlers()
@@ -437,13 +453,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _animate(args)
         if args.command == "recover":
             return _recover(args)
-        try:
-            code = _info(args)
-            sys.stdout.flush()
-            return code
-        except BrokenPipeError:  # the reader went away (``coop_bag info | head``): all is said
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            return 0
+        with reader_may_leave():    # ``coop_bag info | head``
+            return _info(args)
+        return 0                    # the reader went away: all is said
     except BagError as exc:
         print(f"coop_bag {args.command}: error: {exc}", file=sys.stderr)
         return 1

@@ -118,7 +118,7 @@ class Player(Node):
     ``joint_states``, a ``rate`` other than 1, the answer topic among the replayed
     ones) raise BagError (naming the argument and its range) before the node exists; a
     parameter the node refuses (a ROS argument ``-p use_sim_time:=maybe``) raises
-    BagError too.
+    BagError too, as does ``use_sim_time`` true (the player is the clock).
     """
 
     def __init__(self, bag: str | Path, *, rate: float = 1.0, start_offset: float = 0.0,
@@ -149,6 +149,11 @@ class Player(Node):
             super().__init__(node_name, **node_kwargs)
         except ParameterException as exc:    # e.g. --ros-args -p use_sim_time:=maybe
             raise BagError(f"{node_name}: bad parameter: {exc}") from None
+        if self.get_parameter("use_sim_time").value:
+            self.destroy_node()
+            raise BagError(f"{node_name} paces the bag on the wall clock and publishes /clock "
+                           f"itself: use_sim_time:=true would wait for a /clock that never "
+                           f"comes; leave it false")
         self.rate = float(rate)
         self.remap = remapped
         self.lock_step = bool(lock_step)

@@ -68,7 +68,9 @@ def controller_parameters(sections: Mapping[str, Mapping[str, Any]],
     try:
         return CaseStudyParameters.from_parameters(merged)
     except ParameterError as exc:
-        raise BagError(f"{source}: {exc} (in {CONTROLLER_NODE} merged over /**)") from None
+        hint = ("; the file must hold every parameter (the run's resolved file: start from "
+                "a copy of the shipped case_study.yaml)") if "is missing" in str(exc) else ""
+        raise BagError(f"{source}: {exc} (in {CONTROLLER_NODE} merged over /**){hint}") from None
 
 
 def check_parameters(text: str, source: str, strict: bool = False) -> CaseStudyParameters:
@@ -84,8 +86,33 @@ def check_parameters(text: str, source: str, strict: bool = False) -> CaseStudyP
     return controller_parameters(sections, source)
 
 
+def _check_values(sections: Mapping[str, Mapping[str, Any]], source: str) -> None:
+    """Every value of a parameter file to record as its nodes would check it at start
+    (type, range, choices; the controller's law among the known ones): BagError naming
+    the first bad one."""
+    from coop_control.laws import available_laws
+    from coop_model import schema
+    from coop_ros.parameters import check_values
+
+    try:
+        for section, values in sections.items():
+            bare = section.rstrip("/").split("/")[-1]
+            for node in schema.NODES if section == "/**" else (bare,):
+                if node in schema.NODES:
+                    check_values(node, values, source)
+    except ParameterError as exc:
+        raise BagError(str(exc)) from None
+    laws = available_laws()
+    for section in node_sections(CONTROLLER_NODE):
+        law = sections.get(section, {}).get("control_law")
+        if law is not None and law not in laws:
+            raise BagError(f"parameter 'control_law' ({source}): unknown law {law!r}; known: "
+                           f"{', '.join(sorted(laws))}")
+
+
 def read_parameters_file(path: str | Path) -> str:
-    """The text of a parameter file to record, checked as :func:`check_parameters`."""
+    """The text of a parameter file to record: each value checked as its node would
+    check it, then as :func:`check_parameters` (strict)."""
     source = f"--params-file {path}"
     try:
         text = path_argument(path, "--params-file", "a ROS 2 parameter file").read_text(
@@ -93,6 +120,7 @@ def read_parameters_file(path: str | Path) -> str:
     except (OSError, UnicodeDecodeError) as exc:
         reason = getattr(exc, "strerror", None) or exc
         raise BagError(f"{source}: cannot read it ({reason})") from None
+    _check_values(parse_parameters(text, source), source)
     check_parameters(text, source, strict=True)
     return text
 

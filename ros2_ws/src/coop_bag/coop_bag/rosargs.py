@@ -8,11 +8,11 @@ its refusal becomes one line.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 from .errors import BagError
 
-__all__ = ["split_ros_args", "check_ros_args", "ROS_ARGS_HELP", "NODE_PARAMETERS"]
+__all__ = ["split_ros_args", "check_ros_args", "assigned", "ROS_ARGS_HELP", "NODE_PARAMETERS"]
 
 ROS_ARGS_HELP = ("ROS arguments for the node (-r FROM:=TO, -p NAME:=VALUE, --params-file FILE, "
                  "--log-level LEVEL, -e ENCLAVE) follow --ros-args and run until '--' or the end "
@@ -42,7 +42,8 @@ NODE_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     """BagError (one line) unless rcl takes every one of ``ros_args`` and each ``-p``
-    names a parameter of the node (rcl would drop any other silently)."""
+    for the node (``-p name:=v`` or ``-p NODE:name:=v``) names one of its parameters
+    (rcl would drop any other silently)."""
     import difflib
 
     from rclpy.impl.implementation_singleton import rclpy_implementation as rcl
@@ -56,8 +57,9 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     except ParameterError as exc:
         raise BagError(f"bad ROS arguments: {exc}") from None
     for kind, value in command_line.sources:
-        if kind == "param" and value[0] not in NODE_PARAMETERS:
-            close = difflib.get_close_matches(value[0], NODE_PARAMETERS, n=1, cutoff=0.6)
+        node, _, name = value[0].rpartition(":") if kind == "param" else ("", "", "")
+        if kind == "param" and node in ("", node_name) and name not in NODE_PARAMETERS:
+            close = difflib.get_close_matches(name, NODE_PARAMETERS, n=1, cutoff=0.6)
             hint = f"did you mean '{close[0]}'? " if close else ""
             raise BagError(f"-p {value[0]}: unknown parameter of {node_name} ({hint}it has "
                            f"{' and '.join(NODE_PARAMETERS)}; the rest are coop_bag's "
@@ -69,3 +71,17 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     except rcl.RCLError as exc:     # its text: the rule, rcl's reason, then C file locations
         reason = str(exc).split("\n")[0].removeprefix("Failed to parse ROS arguments: ")
         raise BagError(f"bad ROS arguments: {reason.split(', at /')[0].strip()}") from None
+
+
+def assigned(ros_args: Sequence[str], node_name: str, name: str) -> Any:
+    """The value the last ``-p`` of ``ros_args`` for the node gives ``name`` (None if
+    none does); ``ros_args`` passed :func:`check_ros_args`."""
+    from coop_model.command_line import split_ros_arguments
+
+    _, command_line = split_ros_arguments(["coop_bag", *ros_args])
+    value = None
+    for kind, (target, item) in ((k, v) for k, v in command_line.sources if k == "param"):
+        node, _, parameter = target.rpartition(":")
+        if parameter == name and node in ("", node_name):
+            value = item
+    return value

@@ -3,11 +3,14 @@ processes a runner, a benchmark or a test started."""
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import signal
 import subprocess
+import sys
+from concurrent.futures import Executor
 from typing import Iterable, Iterator
 
-__all__ = ["stop_processes", "sigint_blocked", "pool_worker_start"]
+__all__ = ["stop_processes", "sigint_blocked", "pool_worker_start", "shutdown_pool", "stop_workers"]
 
 
 def pool_worker_start() -> None:
@@ -19,6 +22,26 @@ def pool_worker_start() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
     except (OSError, AttributeError):   # not Linux: the workers end with their queue
         pass
+
+
+def stop_workers(message: str) -> None:
+    """A second Ctrl-C: ``message`` on stderr, and every worker process of this one
+    killed now (a kernel compiling in one could keep it a minute); what they had
+    finished is kept (each result file is replaced whole)."""
+    print(message, file=sys.stderr, flush=True)
+    for child in multiprocessing.active_children():
+        child.kill()
+
+
+def shutdown_pool(pool: Executor, interrupted_again: str) -> None:
+    """Shut ``pool`` down once its running tasks end (the queued ones are dropped); a
+    Ctrl-C meanwhile is :func:`stop_workers` with ``interrupted_again``, and raised on."""
+    try:
+        pool.shutdown(wait=True, cancel_futures=True)
+    except KeyboardInterrupt:
+        stop_workers(interrupted_again)
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
 
 
 @contextlib.contextmanager

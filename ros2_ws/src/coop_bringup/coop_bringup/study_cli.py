@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import signal
 import sys
 from typing import NoReturn, Sequence
+
+from coop_model.stdout import reader_may_leave
 
 from .study import (MARKER, MAX_CASES, MAX_DURATION, MAX_JOBS, SAMPLERS, StudyError,
                     StudyInterrupted, StudyOptions, StudyResult, run_study)
@@ -156,11 +157,8 @@ def main_study(argv: Sequence[str] | None = None) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
-    try:
+    with reader_may_leave():    # ``coop_study | head``: all is written already
         _report(result)
-        sys.stdout.flush()
-    except BrokenPipeError:     # the reader went away (``coop_study | head``): all is written
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
 
 

@@ -39,7 +39,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Sequence
 
-from .processes import pool_worker_start, sigint_blocked
+from .processes import pool_worker_start, shutdown_pool, sigint_blocked, stop_workers
 from .study_case import CaseResult, CaseTask, error_result, run_case
 
 __all__ = ["ENGINES", "EngineError", "LocalEngine", "DaskEngine", "open_engine",
@@ -57,6 +57,11 @@ MAX_CASES_PER_TASK = 8
 WORKERLESS_WARNING = 5.0
 
 Done = Callable[[CaseResult], None]
+
+
+#: said when a second Ctrl-C stops a local study at once
+INTERRUPTED_AGAIN = ("coop_study: interrupted again: stopped at once, without the cases in "
+                     "flight (those done are kept)")
 
 
 class EngineError(RuntimeError):
@@ -154,21 +159,27 @@ class LocalEngine:
                     return broken + list(flight.values())
             return None
         except KeyboardInterrupt:
+            print("coop_study: stopping once the cases in flight end (Ctrl-C again: at once)",
+                  file=sys.stderr, flush=True)
             self._drain(flight, done)
             raise
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            shutdown_pool(pool, INTERRUPTED_AGAIN)
 
     @staticmethod
     def _drain(flight: dict[Future, CaseTask], done: Done) -> None:
         """After Ctrl-C: keep the cases in flight as they finish (a second Ctrl-C
         stops at once)."""
-        for future in list(flight):
-            try:
-                result = future.result()
-            except BrokenProcessPool:
-                continue
-            done(result)
+        try:
+            for future in list(flight):
+                try:
+                    result = future.result()
+                except BrokenProcessPool:
+                    continue
+                done(result)
+        except KeyboardInterrupt:
+            stop_workers(INTERRUPTED_AGAIN)
+            raise
 
 
 class DaskEngine:

@@ -65,7 +65,7 @@ from coop_model.verdict import VerdictThresholds
 
 from .closed_loop import CaseStudyTask
 from .config import parameter_file
-from .processes import pool_worker_start, sigint_blocked
+from .processes import pool_worker_start, shutdown_pool, sigint_blocked
 from .sweep_outputs import internal_force_slopes, replace_file, write_csv, write_plots
 from .sweep_point import (CSV_FIELDS, FAILED_STATUSES, STATUSES, STEADY_SPAN, blank_row,
                           effort_limit, point_setup, run_point)
@@ -436,8 +436,13 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
                     row.update(status="error",
                                message=f"worker failed: {type(exc).__name__}: {exc}")
                 finish(point, row)
+        except KeyboardInterrupt:
+            print("coop_sweep: stopping once the points in flight end (Ctrl-C again: at once)",
+                  file=sys.stderr, flush=True)
+            raise
         finally:                            # Ctrl-C: the running points end, no new one
-            pool.shutdown(wait=True, cancel_futures=True)
+            shutdown_pool(pool, "coop_sweep: interrupted again: stopped at once, without "
+                                "the points in flight (those done are cached)")
     finally:
         if bar is not None:
             bar.close()

@@ -7,6 +7,8 @@ import math
 import sys
 from typing import NoReturn, Sequence
 
+from coop_model.stdout import reader_may_leave
+
 from .sweep import (DEFAULT_GAIN_SCALES, DEFAULT_RADIUS_ERRORS_MM, DEFAULT_SCALED_GAINS,
                     MARKER, MAX_DURATION, MAX_GAIN_SCALE, MAX_JOBS, MAX_RADIUS_ERROR_MM,
                     MAX_RANGE_POINTS, SCALABLE_GAINS, SweepError, SweepGrid, SweepResult,
@@ -131,7 +133,8 @@ def main_sweep(argv: Sequence[str] | None = None) -> int:
         print(f"coop_sweep: interrupted; the points done are cached in {args.out}/cache: "
               f"the same command goes on from them", file=sys.stderr)
         return 130
-    _report(result)
+    with reader_may_leave():    # ``coop_sweep | head``: all is written already
+        _report(result)
     return 0
 
 

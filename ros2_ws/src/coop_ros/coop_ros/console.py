@@ -2,11 +2,14 @@
 
 Each imports its module only when it runs, inside a guard: a Ctrl-C while rclpy, numba
 and the kernels load (before the executable's own signal handling is in place) ends
-it with status 130, as a shell reports an interrupted command, instead of a traceback.
+it with status 130 at once, as a shell reports an interrupted command, instead of a
+traceback (or, while a kernel compiles, of nothing: LLVM's callbacks swallow it).
 """
 from __future__ import annotations
 
 import importlib
+import os
+import signal
 from typing import Callable
 
 __all__ = ["sim_node", "controller_node", "ik_node", "coop_bag", "case_study", "coop_sweep",
@@ -21,8 +24,18 @@ def _entry(target: str) -> Callable[[], int]:
     module, _, name = target.partition(":")
 
     def main() -> int:
+        # Ctrl-C while importing: nothing is open yet, so the process just ends (at once:
+        # raised as KeyboardInterrupt while numba compiles a kernel, it would be swallowed
+        # by one of LLVM's ctypes callbacks and the compile go on for a minute)
+        previous = signal.getsignal(signal.SIGINT)
+        if previous is signal.default_int_handler:
+            signal.signal(signal.SIGINT, lambda *_: os._exit(INTERRUPTED))
         try:
-            return getattr(importlib.import_module(module), name)()
+            run = getattr(importlib.import_module(module), name)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        try:
+            return run()
         except KeyboardInterrupt:
             return INTERRUPTED
 

@@ -1,0 +1,20 @@
+"""Standard output to a reader that may stop early (``coop_study | head -3``)."""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from typing import Iterator
+
+__all__ = ["reader_may_leave"]
+
+
+@contextlib.contextmanager
+def reader_may_leave() -> Iterator[None]:
+    """Run the block's printing; a reader that went away (a broken pipe) ends the
+    output quietly: what the command did is done, only its report is cut short."""
+    try:
+        yield
+        sys.stdout.flush()
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
