@@ -1,7 +1,9 @@
-"""Shared helpers of the tests/test_bag_*.py modules (ROS context, spinning, rosbags); no tests."""
+"""Shared helpers of the tests/test_bag_*.py modules (ROS context, spinning, rosbags) and of
+the tests that start a command as from a terminal; no tests."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -16,6 +18,14 @@ from rclpy.executors import SingleThreadedExecutor
 
 VENV_BIN = Path(sys.executable).parent
 COOP_BAG = str(VENV_BIN / "coop_bag")
+
+
+def like_a_terminal() -> dict:
+    """Popen keywords that start a command as a terminal does: in its own process group
+    (a Ctrl-C is SIGINT to the group) with SIGINT at its default (an ignored SIGINT, as
+    pytest-xdist's workers have it, is inherited, and Python then keeps ignoring it)."""
+    return dict(start_new_session=True,
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def ros_env() -> dict[str, str]:

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from coop_ros import console
-from test_bag_helpers import VENV_BIN, ros_env
+from test_bag_helpers import VENV_BIN, like_a_terminal, ros_env
 
 #: executable -> its package's distribution
 EXECUTABLES = {"sim_node": "coop_sim", "controller_node": "coop_control", "ik_node": "coop_ik",
@@ -33,9 +33,10 @@ def test_every_executable_is_a_console_script_of_coop_ros_console():
 
 
 def _interrupted_at(delay: float, *command: str) -> subprocess.CompletedProcess:
-    """``command`` in a process group of its own, SIGINT to the group after ``delay`` s."""
-    process = subprocess.Popen(command, env=ros_env(), start_new_session=True, text=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    """``command`` started as from a terminal, its Ctrl-C (SIGINT to the group) after
+    ``delay`` s."""
+    process = subprocess.Popen(command, env=ros_env(), text=True, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, **like_a_terminal())
     try:
         time.sleep(delay)
         os.killpg(process.pid, signal.SIGINT)

@@ -20,6 +20,7 @@ from coop_bringup import study_case, study_engine
 from coop_bringup.study import MARKER, StudyError, StudyInterrupted, StudyOptions, run_study
 from coop_bringup.study_cli import main_study
 from coop_bringup.study_summary import exceedance, first_order_index
+from test_bag_helpers import like_a_terminal
 
 LAWS = ("joint_space", "object_space")
 CASES = 8
@@ -340,12 +341,10 @@ def test_ctrl_c_stops_the_command_with_130_and_the_rerun_resumes(tmp_path, study
     argv = [sys.executable, "-m", "coop_bringup.study_cli", "--out", str(out), "--study",
             str(study_yaml), "--cases", "24", "--laws", "joint_space", "--duration", "1.0",
             "--jobs", "2", "--no-plots", "--no-progress"]
-    # SIGINT at its default in the child, as in a terminal: an ignored SIGINT is inherited
-    # (and Python then keeps ignoring it), and in two fresh-clone suites this process had
-    # it ignored by the time this test ran (the study then ran to the end: rc 0)
+    # in two fresh-clone suites this process had SIGINT ignored by the time this test ran
+    # (the study then ran to the end: rc 0)
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True,
-                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                               **like_a_terminal())
     try:
         deadline = time.monotonic() + 60.0
         while len(list(out.glob("cases/*/*.json"))) < 2:

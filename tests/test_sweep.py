@@ -126,14 +126,14 @@ def test_ctrl_c_stops_the_sweep_quietly_and_a_rerun_goes_on_from_its_cache(tmp_p
     import subprocess
     import time
 
-    from test_bag_helpers import VENV_BIN, ros_env, wait_for
+    from test_bag_helpers import VENV_BIN, like_a_terminal, ros_env, wait_for
 
     out = tmp_path / "sweep"
     command = [str(VENV_BIN / "coop_sweep"), "--out", str(out), "--laws", "joint_space",
                "--radius-errors=0,1,2,3,4,5,6,7,8,9,10,11", "--gain-scales", "0.5,1,2",
                "--duration", str(DURATION), "--jobs", "2", "--no-plots"]
-    sweeping = subprocess.Popen(command, env=ros_env(), start_new_session=True, text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    sweeping = subprocess.Popen(command, env=ros_env(), text=True, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, **like_a_terminal())
     try:
         assert wait_for(lambda: len(list(out.glob("cache/*"))) >= 2 or sweeping.poll() is not None,
                         120), "no point was cached"

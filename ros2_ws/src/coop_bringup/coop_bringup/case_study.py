@@ -33,7 +33,7 @@ from coop_model.parameters import ParameterError
 from coop_model.verdict import Verdict, add_threshold_arguments, thresholds_from_arguments
 
 from .run_options import MODES, RunOptions
-from .runs import run_in_process, run_in_processes, stop_on_signals
+from .runs import RunInterrupted, run_in_process, run_in_processes, stop_on_signals
 
 __all__ = ["main", "RunOptions", "run_in_process", "run_in_processes"]
 
@@ -208,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     except (RuntimeError, TimeoutError, OSError, BagError) as exc:
         print(f"case_study: run failed: {exc}", file=sys.stderr)
         return 2
+    except RunInterrupted:               # said where it stopped
+        return 130
     except KeyboardInterrupt:
         print("case_study: interrupted", file=sys.stderr)
         return 130

@@ -19,10 +19,14 @@ from .processes import stop_processes
 from .run_options import RunOptions, reference_start_ns, run_verdict
 
 __all__ = ["run_in_process", "run_in_processes", "recorder_command", "recorder_subscribed",
-           "stop_on_signals", "STOP", "STALL_TIMEOUT", "RECORDER_NAMESPACE"]
+           "stop_on_signals", "STOP", "STALL_TIMEOUT", "RECORDER_NAMESPACE", "RunInterrupted"]
 
 #: wall seconds without a simulated step before a --processes run is declared stalled
 STALL_TIMEOUT = 60.0
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run that stopped on Ctrl-C and said where (its time, its bag)."""
 
 
 #: set by SIGINT / SIGTERM (:func:`stop_on_signals`): the run stops between two callbacks
@@ -263,7 +267,7 @@ def run_in_process(options: RunOptions, record: Path | None = None,
         print(f"case_study: interrupted at t = {t:.3f} s"
               + (f"; the bag in {record} holds the run so far" if record and record.exists() else ""),
               file=sys.stderr)
-        raise
+        raise RunInterrupted from None
     finally:
         if recorder_process is not None:
             _stop_recorder(recorder_process)
