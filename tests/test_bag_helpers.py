@@ -28,6 +28,31 @@ def like_a_terminal() -> dict:
                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
+def ctrl_c(command: list[str], ready: Callable[[subprocess.Popen], bool], wait: float = 120.0,
+           **popen: object) -> subprocess.CompletedProcess:
+    """``command`` started as from a terminal (:func:`like_a_terminal`, text output
+    captured), its Ctrl-C (SIGINT to its group) once ``ready(process)`` holds (checked
+    every 20 ms, for at most ``wait`` s: AssertionError with its output after that), and
+    what it printed and returned, with its ``pid`` (its group's); whatever is left of the
+    group is killed."""
+    process = subprocess.Popen(command, text=True, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, **like_a_terminal(), **popen)
+    try:
+        deadline = time.monotonic() + wait
+        while not ready(process):
+            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
+            time.sleep(0.02)
+        os.killpg(process.pid, signal.SIGINT)
+        out, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.communicate()
+    done = subprocess.CompletedProcess(command, process.returncode, out, err)
+    done.pid = process.pid
+    return done
+
+
 def ros_env() -> dict[str, str]:
     """Environment for subprocesses: the session's domain, the venv's ament prefix."""
     env = dict(os.environ)

@@ -5,15 +5,13 @@ command: no traceback.  Ctrl-C reaches every process of the terminal's group, as
 from __future__ import annotations
 
 import importlib.metadata
-import os
 import signal
-import subprocess
 import time
 
 import pytest
 
 from coop_ros import console
-from test_bag_helpers import VENV_BIN, like_a_terminal, ros_env
+from test_bag_helpers import VENV_BIN, ctrl_c, ros_env
 
 #: executable -> its package's distribution
 EXECUTABLES = {"sim_node": "coop_sim", "controller_node": "coop_control", "ik_node": "coop_ik",
@@ -32,27 +30,13 @@ def test_every_executable_is_a_console_script_of_coop_ros_console():
     assert all(callable(getattr(console, name)) for name in EXECUTABLES)
 
 
-def _interrupted_at(delay: float, *command: str) -> subprocess.CompletedProcess:
-    """``command`` started as from a terminal, its Ctrl-C (SIGINT to the group) after
-    ``delay`` s."""
-    process = subprocess.Popen(command, env=ros_env(), text=True, stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, **like_a_terminal())
-    try:
-        time.sleep(delay)
-        os.killpg(process.pid, signal.SIGINT)
-        out, err = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.communicate()
-    return subprocess.CompletedProcess(command, process.returncode, out, err)
-
-
 @pytest.mark.parametrize("command", [["sim_node"], ["controller_node"], ["case_study", "run"],
                                      ["coop_bag", "info", "no_such_bag"], ["coop_sweep", "-h"]])
 def test_a_ctrl_c_during_start_up_ends_quietly_with_status_130(command, tmp_path):
     """Before: a KeyboardInterrupt traceback from inside rclpy's import, 20 to 60 lines."""
-    done = _interrupted_at(0.15, str(VENV_BIN / command[0]), *command[1:])
+    started = time.monotonic()
+    done = ctrl_c([str(VENV_BIN / command[0]), *command[1:]],
+                  lambda _: time.monotonic() - started >= 0.15, env=ros_env())
     # 130: interrupted in Python; -SIGINT: before the interpreter could catch it
     assert done.returncode in (console.INTERRUPTED, -signal.SIGINT), done
     assert "Traceback" not in done.stderr and "KeyboardInterrupt" not in done.stderr, done.stderr

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -20,7 +19,7 @@ from coop_bringup import study_case, study_engine
 from coop_bringup.study import MARKER, StudyError, StudyInterrupted, StudyOptions, run_study
 from coop_bringup.study_cli import main_study
 from coop_bringup.study_summary import exceedance, first_order_index
-from test_bag_helpers import like_a_terminal
+from test_bag_helpers import ctrl_c
 
 LAWS = ("joint_space", "object_space")
 CASES = 8
@@ -342,21 +341,10 @@ def test_ctrl_c_stops_the_command_with_130_and_the_rerun_resumes(tmp_path, study
             str(study_yaml), "--cases", "24", "--laws", "joint_space", "--duration", "1.0",
             "--jobs", "2", "--no-plots", "--no-progress"]
     # in two fresh-clone suites this process had SIGINT ignored by the time this test ran
-    # (the study then ran to the end: rc 0)
-    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               **like_a_terminal())
-    try:
-        deadline = time.monotonic() + 60.0
-        while len(list(out.glob("cases/*/*.json"))) < 2:
-            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
-            time.sleep(0.02)
-        os.killpg(process.pid, signal.SIGINT)
-        _, err = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
-    assert process.returncode == 130, err
+    # (the study then ran to the end: rc 0): ctrl_c starts it with SIGINT at its default
+    stopped = ctrl_c(argv, lambda _: len(list(out.glob("cases/*/*.json"))) >= 2, wait=60.0)
+    err = stopped.stderr
+    assert stopped.returncode == 130, err
     done = len(list(out.glob("cases/*/*.json")))
     assert f"coop_study: interrupted: {done} of 24 cases done" in err and "Traceback" not in err
     assert 2 <= done < 24

@@ -122,39 +122,29 @@ def test_ctrl_c_stops_the_sweep_quietly_and_a_rerun_goes_on_from_its_cache(tmp_p
     where they are kept, no worker's traceback (before: one per worker still starting),
     no process left; the same command then takes those points from the cache."""
     import os
-    import signal
     import subprocess
-    import time
 
-    from test_bag_helpers import VENV_BIN, like_a_terminal, ros_env, wait_for
+    from test_bag_helpers import VENV_BIN, ctrl_c, ros_env, wait_for
 
     out = tmp_path / "sweep"
     command = [str(VENV_BIN / "coop_sweep"), "--out", str(out), "--laws", "joint_space",
                "--radius-errors=0,1,2,3,4,5,6,7,8,9,10,11", "--gain-scales", "0.5,1,2",
                "--duration", str(DURATION), "--jobs", "2", "--no-plots"]
-    sweeping = subprocess.Popen(command, env=ros_env(), text=True, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, **like_a_terminal())
-    try:
-        assert wait_for(lambda: len(list(out.glob("cache/*"))) >= 2 or sweeping.poll() is not None,
-                        120), "no point was cached"
-        os.killpg(sweeping.pid, signal.SIGINT)
-        _, err = sweeping.communicate(timeout=60)
-    finally:
-        if sweeping.poll() is None:
-            os.killpg(sweeping.pid, signal.SIGKILL)
-            sweeping.communicate()
-    assert sweeping.returncode == 130, err
-    assert err.strip().splitlines() == [
+    done = ctrl_c(command, lambda p: len(list(out.glob("cache/*"))) >= 2 or p.poll() is not None,
+                  env=ros_env())
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.strip().splitlines() == [
         "coop_sweep: stopping once the points in flight end (Ctrl-C again: at once)",
         f"coop_sweep: interrupted; the points done are cached in {out}/cache: the same "
-        f"command goes on from them"], err
+        f"command goes on from them"], done.stderr
+
     def group_gone() -> bool:
         try:
-            os.killpg(sweeping.pid, 0)
+            os.killpg(done.pid, 0)
         except ProcessLookupError:
             return True
         return False
-    left = lambda: subprocess.run(["ps", "-o", "pid,stat,args", "-g", str(sweeping.pid)],
+    left = lambda: subprocess.run(["ps", "-o", "pid,stat,args", "-g", str(done.pid)],
                                   capture_output=True, text=True).stdout
     assert wait_for(group_gone, 10), left()           # no worker is left behind
     cached = len(list(out.glob("cache/*")))
