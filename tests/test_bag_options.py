@@ -10,7 +10,6 @@ no message; `play` refuses a start offset beyond the bag's duration."""
 from __future__ import annotations
 
 import math
-import shutil
 import signal
 import subprocess
 from pathlib import Path
@@ -21,6 +20,7 @@ import yaml
 from test_bag_helpers import (COOP_BAG, assert_one_line_error, ros_env, run_cli, spinning,
                               wait_for)
 from coop_bag.errors import BagError
+from coop_bringup.config import parameter_file as default_parameter_file
 from coop_bag.metadata import DURATION_KEY, LOSSES_KEY, SWITCHES_KEY, run_custom_data
 from coop_bag.player import Player, parse_remaps
 from coop_bag.recorder import Recorder
@@ -273,17 +273,33 @@ def test_a_parameter_the_node_does_not_have_is_refused_not_dropped(bag, tmp_path
     assert not out.exists()
 
 
-def test_a_parameter_for_another_node_is_left_to_it_and_one_for_the_recorder_is_checked(tmp_path):
-    """rcl's node-scoped form: ``-p NODE:name:=value`` sets ``name`` on NODE only."""
+@pytest.mark.parametrize("ros_args, words", [
+    (["-p", "coop_recorder:bogus:=1"], ["-p coop_recorder:bogus: unknown parameter"]),
+    (["-p", "coop_player:x:=1"], ["names node 'coop_player'", "runs only coop_recorder"]),
+    (["-r", "__node:=mine", "-p", "coop_recorder:use_sim_time:=true"],
+     ["names node 'coop_recorder'", "runs only mine"]),
+    (["--params-file", "own_section.yaml"], ["unknown parameter(s) of coop_recorder",
+                                              "coop_recorder: x"]),
+])
+def test_a_parameter_the_recorder_would_drop_is_refused_in_every_form(tmp_path, ros_args, words):
+    """rcl's node-scoped ``-p NODE:name:=value`` and a file's section for the node: one
+    for another node, or a parameter the node lacks, would be dropped without a word."""
+    (tmp_path / "own_section.yaml").write_text("coop_recorder:\n  ros__parameters:\n    x: 1\n")
     out = tmp_path / "bag"
-    line = assert_one_line_error(run_cli("record", "-o", str(out), "--ros-args", "-p",
-                                         "coop_recorder:bogus:=1"), "-p coop_recorder:bogus")
+    assert_one_line_error(run_cli("record", "-o", str(out), "--ros-args", *ros_args,
+                                  cwd=tmp_path), *words)
     assert not out.exists()
-    for assignment in ("coop_recorder:use_sim_time:=true", "coop_sim:bogus:=1"):
-        done = run_cli("record", "-o", str(out), "--stop-after", "0.3", "--ros-args", "-p",
-                       assignment)
-        assert done.returncode == 0 and (out / "metadata.yaml").is_file(), (assignment, done.stderr)
-        shutil.rmtree(out)
+
+
+@pytest.mark.parametrize("ros_args", [["-p", "coop_recorder:use_sim_time:=true"],
+                                      ["-r", "__node:=mine", "-p", "mine:use_sim_time:=true"],
+                                      ["--params-file", "shared.yaml"]])
+def test_the_recorders_own_parameters_are_taken_in_every_form(tmp_path, ros_args):
+    (tmp_path / "shared.yaml").write_text(default_parameter_file().read_text())
+    out = tmp_path / "bag"
+    done = run_cli("record", "-o", str(out), "--stop-after", "0.3", "--ros-args", *ros_args,
+                   cwd=tmp_path)
+    assert done.returncode == 0 and (out / "metadata.yaml").is_file(), done.stderr
 
 
 def test_play_refuses_to_follow_the_clock_it_publishes(bag):

@@ -41,24 +41,43 @@ NODE_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
 def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
-    """BagError (one line) unless rcl takes every one of ``ros_args`` and each ``-p``
-    for the node (``-p name:=v`` or ``-p NODE:name:=v``) names one of its parameters
-    (rcl would drop any other silently)."""
+    """BagError (one line) unless rcl takes every one of ``ros_args``, each ``-p``
+    (``-p name:=v`` or ``-p NODE:name:=v``, NODE this node, perhaps renamed with
+    ``-r __node:=``) and each key of the node's section of a ``--params-file`` names one
+    of its parameters (rcl would drop any other silently)."""
     import difflib
 
     from rclpy.impl.implementation_singleton import rclpy_implementation as rcl
     from rclpy.utilities import remove_ros_args
 
     from coop_model.command_line import split_ros_arguments
-    from coop_model.parameters import ParameterError
+    from coop_model.parameters import ParameterError, read_parameter_document
 
     try:
         _, command_line = split_ros_arguments(["coop_bag", *ros_args])
     except ParameterError as exc:
         raise BagError(f"bad ROS arguments: {exc}") from None
+    renamed = [value.split(":=", 1)[1] for flag, value in zip(ros_args, ros_args[1:])
+               if flag in ("-r", "--remap") and value.startswith(("__node:=", "__name:="))]
+    names = {renamed[-1] if renamed else node_name}
     for kind, value in command_line.sources:
-        node, _, name = value[0].rpartition(":") if kind == "param" else ("", "", "")
-        if kind == "param" and node in ("", node_name) and name not in NODE_PARAMETERS:
+        if kind == "file":
+            try:
+                document = read_parameter_document(value)
+            except ParameterError as exc:
+                raise BagError(f"bad ROS arguments: {exc}") from None
+            unknown = {f"{section}: {key}" for section in document if section.strip("/") in names
+                       for key in document[section] if key not in NODE_PARAMETERS}
+            if unknown:
+                raise BagError(f"--params-file {value}: unknown parameter(s) of {node_name}: "
+                               f"{', '.join(sorted(unknown))} (it has "
+                               f"{' and '.join(NODE_PARAMETERS)})")
+            continue
+        node, _, name = value[0].rpartition(":")
+        if node and node.strip("/") not in names:
+            raise BagError(f"-p {value[0]}: names node {node!r}, but this command runs only "
+                           f"{' or '.join(sorted(names))}")
+        if name not in NODE_PARAMETERS:
             close = difflib.get_close_matches(name, NODE_PARAMETERS, n=1, cutoff=0.6)
             hint = f"did you mean '{close[0]}'? " if close else ""
             raise BagError(f"-p {value[0]}: unknown parameter of {node_name} ({hint}it has "

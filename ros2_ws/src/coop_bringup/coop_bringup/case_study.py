@@ -30,6 +30,7 @@ from pathlib import Path
 
 from coop_bag import outputs
 from coop_model.parameters import ParameterError
+from coop_model.stdout import reader_may_leave
 from coop_model.verdict import Verdict, add_threshold_arguments, thresholds_from_arguments
 
 from .run_options import MODES, RunOptions
@@ -198,10 +199,12 @@ def main(argv: list[str] | None = None) -> int:
     from coop_bag.errors import BagError
     try:
         args = _parser().parse_args(argv)
-        if args.command == "modes":
-            from .modes_cli import run_modes
-            return run_modes(args)
-        return _run_all(args) if args.command == "all" else _run_one(args)
+        with reader_may_leave():            # ``case_study ... | head``: what ran is done
+            if args.command == "modes":
+                from .modes_cli import run_modes
+                return run_modes(args)
+            return _run_all(args) if args.command == "all" else _run_one(args)
+        return 0
     except (ParameterError, ValueError) as exc:
         print(f"case_study: error: {exc}", file=sys.stderr)
         return 1

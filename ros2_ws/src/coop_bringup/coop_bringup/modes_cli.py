@@ -28,6 +28,8 @@ from typing import Any, Iterator
 
 from coop_model.parameters import ParameterError
 
+from .runs import STOP
+
 __all__ = ["add_modes_parser", "run_modes", "check_json_output"]
 
 #: the largest --tolerance
@@ -180,14 +182,23 @@ class _Plan:
 @contextmanager
 def _interruptible() -> Iterator[None]:
     """SIGINT and SIGTERM raise KeyboardInterrupt at once while the table is computed
-    (nothing is half written: the JSON file is written whole at the end)."""
-    previous = {signum: signal.signal(signum, signal.default_int_handler)
-                for signum in (signal.SIGINT, signal.SIGTERM)}
+    (nothing is half written: the JSON file is written whole at the end); one that came
+    before (:data:`~coop_bringup.runs.STOP`), or that a compiled kernel swallowed (the
+    row then failed with a SystemError), raises it at the end."""
+    def interrupt(_signum: int, _frame: object) -> None:
+        STOP.set()
+        raise KeyboardInterrupt
+
+    if STOP.is_set():
+        raise KeyboardInterrupt
+    previous = {signum: signal.signal(signum, interrupt) for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+    if STOP.is_set():
+        raise KeyboardInterrupt
 
 
 def _write_json(path: Path, document: dict[str, Any]) -> None:

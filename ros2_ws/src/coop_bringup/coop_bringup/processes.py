@@ -33,13 +33,15 @@ def stop_workers(message: str) -> None:
         child.kill()
 
 
-def shutdown_pool(pool: Executor, interrupted_again: str) -> None:
+def shutdown_pool(pool: Executor, interrupted_again: str | None) -> None:
     """Shut ``pool`` down once its running tasks end (the queued ones are dropped); a
-    Ctrl-C meanwhile is :func:`stop_workers` with ``interrupted_again``, and raised on."""
+    Ctrl-C meanwhile is raised on, once the pool is down, after :func:`stop_workers`
+    with ``interrupted_again`` if that is given (the caller was stopping already)."""
     try:
         pool.shutdown(wait=True, cancel_futures=True)
     except KeyboardInterrupt:
-        stop_workers(interrupted_again)
+        if interrupted_again is not None:
+            stop_workers(interrupted_again)
         pool.shutdown(wait=True, cancel_futures=True)
         raise
 

@@ -153,7 +153,8 @@ def main_study(argv: Sequence[str] | None = None) -> int:
               f"{exc.out_dir / 'cases'}; run the same command again to resume", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
-        print("coop_study: interrupted before any case ran; nothing to resume", file=sys.stderr)
+        print("coop_study: interrupted before any case ran (what an earlier run of it kept "
+              "stays)", file=sys.stderr)
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)

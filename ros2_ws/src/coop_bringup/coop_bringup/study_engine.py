@@ -141,6 +141,7 @@ class LocalEngine:
         pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
                                    initializer=pool_worker_start)
         flight: dict[Future, CaseTask] = {}
+        stopping = False
         try:
             while queue or flight:
                 while queue and len(flight) < jobs:
@@ -159,12 +160,13 @@ class LocalEngine:
                     return broken + list(flight.values())
             return None
         except KeyboardInterrupt:
+            stopping = True
             print("coop_study: stopping once the cases in flight end (Ctrl-C again: at once)",
                   file=sys.stderr, flush=True)
             self._drain(flight, done)
             raise
         finally:
-            shutdown_pool(pool, INTERRUPTED_AGAIN)
+            shutdown_pool(pool, INTERRUPTED_AGAIN if stopping else None)
 
     @staticmethod
     def _drain(flight: dict[Future, CaseTask], done: Done) -> None:

@@ -423,6 +423,7 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
         pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
                                    initializer=_worker_init,
                                    initargs=(params_file, grid.duration))
+        stopping = False
         try:
             with sigint_blocked():          # the workers are spawned by the submits
                 futures = {pool.submit(run_point, params_file, *point, *args): point
@@ -437,12 +438,13 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
                                message=f"worker failed: {type(exc).__name__}: {exc}")
                 finish(point, row)
         except KeyboardInterrupt:
+            stopping = True
             print("coop_sweep: stopping once the points in flight end (Ctrl-C again: at once)",
                   file=sys.stderr, flush=True)
             raise
         finally:                            # Ctrl-C: the running points end, no new one
             shutdown_pool(pool, "coop_sweep: interrupted again: stopped at once, without "
-                                "the points in flight (those done are cached)")
+                                "the points in flight (those done are cached)" if stopping else None)
     finally:
         if bar is not None:
             bar.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 from typing import NoReturn, Sequence
 
 from coop_model.stdout import reader_may_leave
@@ -122,6 +123,7 @@ def main_sweep(argv: Sequence[str] | None = None) -> int:
     """The ``coop_sweep`` command (also ``case_study sweep``); returns the exit
     status: 0 done (whatever the points' status), 1 bad option or output directory
     (one line on stderr, nothing written)."""
+    args = None
     try:
         args = _parser().parse_args(argv)
         result = run_sweep(_grid(args), args.out, params_file=args.params, jobs=args.jobs,
@@ -130,8 +132,12 @@ def main_sweep(argv: Sequence[str] | None = None) -> int:
         print(f"coop_sweep: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"coop_sweep: interrupted; the points done are cached in {args.out}/cache: "
-              f"the same command goes on from them", file=sys.stderr)
+        cache = Path(args.out) / "cache" if args is not None else None
+        if cache is not None and cache.is_dir() and any(cache.iterdir()):
+            print(f"coop_sweep: interrupted; the points done are cached in {cache}: the same "
+                  f"command goes on from them", file=sys.stderr)
+        else:
+            print("coop_sweep: interrupted before any point was done", file=sys.stderr)
         return 130
     with reader_may_leave():    # ``coop_sweep | head``: all is written already
         _report(result)
