@@ -225,13 +225,13 @@ def _spin_until(node: object, done: Callable[[], bool], stop: threading.Event,
         executor.shutdown()
 
 
-def _ros_init(ros_args: list[str], node_name: str) -> None:
+def _ros_init(ros_args: list[str]) -> None:
+    """rclpy for the node, with ``ros_args`` (that passed :func:`check_ros_args`)."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
     from coop_ros.dds import use_project_profile
 
-    check_ros_args(ros_args, node_name)
     use_project_profile()
     rclpy.init(args=["coop_bag", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
 
@@ -282,7 +282,7 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
     switches = [] if args.switch_at is None else [(args.switch_at, args.switch_to)]
     custom.update(run_custom_data(args.duration, switches))
     stop = _install_stop_handlers()
-    _ros_init(ros_args, NODE_NAME)
+    _ros_init(ros_args)
     try:
         recorder = Recorder(args.output, topics=args.topics, law=args.law, custom_data=custom,
                             use_sim_time=args.use_sim_time, compression=args.compression,
@@ -331,8 +331,9 @@ def _play(args: argparse.Namespace, ros_args: list[str]) -> int:
         "answer_topic": ANSWER_TOPIC if args.answer_topic is None else args.answer_topic,
         "answer_timeout": (DEFAULT_ANSWER_TIMEOUT if args.answer_timeout is None
                            else args.answer_timeout)}
+    check_ros_args(ros_args, NODE_NAME)
     stop = _install_stop_handlers()
-    _ros_init(ros_args, NODE_NAME)
+    _ros_init(ros_args)
     try:
         player = Player(args.bag, rate=args.rate, start_offset=args.start_offset,
                         topics=args.topics, remap=remap, clock=not args.no_clock,

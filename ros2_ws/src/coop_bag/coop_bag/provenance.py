@@ -77,7 +77,12 @@ def check_parameters(text: str, source: str, strict: bool = False) -> CaseStudyP
     """The nominal parameters of a parameter file's text (BagError naming ``source``).
     ``strict`` (a file to record): a section or key no node knows is refused first,
     named; a bag's own file, perhaps from an older version, is read as it is."""
-    sections = parse_parameters(text, source)
+    return _nominal(parse_parameters(text, source), source, strict)
+
+
+def _nominal(sections: Mapping[str, Mapping[str, Any]], source: str,
+             strict: bool) -> CaseStudyParameters:
+    """:func:`check_parameters` on a parameter file's sections."""
     if strict:
         try:
             check_sections(sections, source)
@@ -120,8 +125,9 @@ def read_parameters_file(path: str | Path) -> str:
     except (OSError, UnicodeDecodeError) as exc:
         reason = getattr(exc, "strerror", None) or exc
         raise BagError(f"{source}: cannot read it ({reason})") from None
-    _check_values(parse_parameters(text, source), source)
-    check_parameters(text, source, strict=True)
+    sections = parse_parameters(text, source)
+    _check_values(sections, source)
+    _nominal(sections, source, strict=True)
     return text
 
 

@@ -40,6 +40,13 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
 NODE_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
+def _node_name(ros_args: Sequence[str], node_name: str) -> str:
+    """The node's name after the last ``-r __node:=NAME`` of ``ros_args``, if any."""
+    renamed = [value.split(":=", 1)[1] for flag, value in zip(ros_args, ros_args[1:])
+               if flag in ("-r", "--remap") and value.startswith(("__node:=", "__name:="))]
+    return renamed[-1] if renamed else node_name
+
+
 def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     """BagError (one line) unless rcl takes every one of ``ros_args``, each ``-p``
     (``-p name:=v`` or ``-p NODE:name:=v``, NODE this node, perhaps renamed with
@@ -57,9 +64,7 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
         _, command_line = split_ros_arguments(["coop_bag", *ros_args])
     except ParameterError as exc:
         raise BagError(f"bad ROS arguments: {exc}") from None
-    renamed = [value.split(":=", 1)[1] for flag, value in zip(ros_args, ros_args[1:])
-               if flag in ("-r", "--remap") and value.startswith(("__node:=", "__name:="))]
-    names = {renamed[-1] if renamed else node_name}
+    names = {_node_name(ros_args, node_name)}
     for kind, value in command_line.sources:
         if kind == "file":
             try:
@@ -98,9 +103,10 @@ def assigned(ros_args: Sequence[str], node_name: str, name: str) -> Any:
     from coop_model.command_line import split_ros_arguments
 
     _, command_line = split_ros_arguments(["coop_bag", *ros_args])
+    own = _node_name(ros_args, node_name)
     value = None
     for kind, (target, item) in ((k, v) for k, v in command_line.sources if k == "param"):
         node, _, parameter = target.rpartition(":")
-        if parameter == name and node in ("", node_name):
+        if parameter == name and node.strip("/") in ("", own):
             value = item
     return value
