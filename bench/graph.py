@@ -188,9 +188,8 @@ def _stepping_rtf(variant: str) -> tuple[float, dict]:
         while time.monotonic() < settle:
             graph.executor.spin_once(timeout_sec=0.01)
         graph.sim_node.start()
-        started = time.monotonic()
         graph.spin_until(lambda: graph.sim_node.finished, 300.0, "the run")
-        rtf = graph.sim_node.simulator.t / (time.monotonic() - started)
+        rtf = graph.sim_node.simulator.t / graph.sim_node.run_wall_time
         if client is not None:
             settle = time.monotonic() + 0.5
             while time.monotonic() < settle:

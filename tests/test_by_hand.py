@@ -101,6 +101,7 @@ def check_run(result: dict, order: list[str]) -> None:
     if order[0] == "sim":
         assert "waiting for" in sim_log
     assert result["states"] == 2001, result["logs"]["recorder"][-2000:]
+    assert "did not acknowledge" not in sim_log      # the recorder confirmed the run's end
 
 
 def test_a_reference_on_the_wall_clock_is_reported_loudly(tmp_path):
@@ -196,3 +197,55 @@ def test_a_second_simulator_on_the_graph_is_reported_by_both(tmp_path):
                  if "another node publishes joint_states" in line]
         assert len(lines) == 1, log.read_text(errors="replace")[-2000:]
         assert "[WARN]" in lines[0] and "/coop_sim (another node of this name)" in lines[0]
+
+
+#: a subscriber of joint_states that stops itself (SIGSTOP) at its first message; its
+#: participant announces a 60 s lease, so the simulator keeps it matched to the end
+FROZEN_SUBSCRIBER = """
+import os, signal, rclpy
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = Node("frozen_subscriber")
+node.create_subscription(JointState, "/joint_states", lambda _: os.kill(os.getpid(), signal.SIGSTOP),
+                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+print("ready", flush=True)
+rclpy.spin(node)
+"""
+LONG_LEASE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><profiles>
+  <participant profile_name="frozen" is_default_profile="true"><rtps><builtin><discovery_config>
+    <leaseAnnouncement><sec>0</sec><nanosec>250000000</nanosec></leaseAnnouncement>
+    <leaseDuration><sec>60</sec><nanosec>0</nanosec></leaseDuration>
+  </discovery_config></builtin></rtps></participant>
+</profiles></dds>
+"""
+
+
+def test_a_subscriber_that_never_acknowledges_the_end_of_the_run_is_named(tmp_path):
+    """The simulator exits once every subscriber holds the run's last messages; one that
+    froze mid-run (a recorder stopped in a debugger, a machine overloaded) costs it the
+    1 s timeout per topic, and a warning naming the topic, not silence."""
+    profile = tmp_path / "long_lease.xml"
+    profile.write_text(LONG_LEASE)
+    frozen = subprocess.Popen([sys.executable, "-c", FROZEN_SUBSCRIBER], stdin=subprocess.DEVNULL,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              env={**os.environ, "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)})
+    processes = {"frozen": frozen}
+    try:
+        assert frozen.stdout.readline().strip() == "ready"
+        for name in ("ik", "controller", "sim"):
+            processes[name] = start(name, COMMANDS[name], tmp_path)
+        assert processes["sim"].wait(timeout=180) == 0
+        assert frozen.poll() is None            # stopped, not gone: still matched
+    finally:
+        frozen.kill()                           # SIGINT would wait for a SIGCONT
+        stop_processes(processes.values())
+    log = (tmp_path / "sim.log").read_text(errors="replace")
+    (finished,) = [line for line in log.splitlines() if "finished:" in line]
+    assert "2.000 s simulated" in finished
+    warnings = [line for line in log.splitlines() if "did not acknowledge" in line]
+    assert len(warnings) == 1 and "[WARN]" in warnings[0], log[-2000:]
+    assert "a subscriber of /joint_states did not acknowledge the run's last messages within 1 s" \
+        in warnings[0]

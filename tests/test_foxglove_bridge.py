@@ -109,8 +109,12 @@ def session():
         graph.spin_until(lambda: graph.discovered() and services <= set(client.received.services),
                          30.0, "discovery and the simulator's services through the bridge")
         out["readers_before"] = _reader_nodes(graph, "/joint_states")
-        ids = client.subscribe(["/joint_states", "/scene/markers", "/diagnostics"])
+        wanted = {"/joint_states", "/scene/markers", "/diagnostics"}
+        ids = client.subscribe(sorted(wanted))
         out["ids"] = ids
+        # the server reports each channel's subscription from its own thread, one by one
+        graph.spin_until(lambda: made["bridge"].subscribed_topics() >= wanted, 10.0,
+                         "the client's three subscriptions")
         graph.spin_until(lambda: _reader_nodes(graph, "/joint_states"), 10.0, "the bridge's subscription")
         out["readers_during"] = _reader_nodes(graph, "/joint_states")
         out["subscribed_topics"] = made["bridge"].subscribed_topics()

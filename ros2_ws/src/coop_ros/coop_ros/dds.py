@@ -7,7 +7,13 @@ each other only at the next periodic one: a recorder started before the simulato
 then misses up to 3 s of the run.  The project's profile (``fastdds_profile.xml``)
 announces every :data:`ANNOUNCEMENT_PERIOD` s, which bounds that to a fraction of a
 second, and the lock-step simulator waits :data:`DISCOVERY_SETTLE` s after a node in
-another process appears before it steps.  A profile the user chose
+another process appears before it steps.
+
+A reliable writer asks for its readers' acknowledgements (a heartbeat) every 3 s by
+default: a simulator ending its run waited that long (up to its 1 s timeout per topic,
+then exited unconfirmed) for a recorder in another process to acknowledge its last
+messages, and a lost message waited as long for its repair.  The profile's writers
+send one every :data:`HEARTBEAT_PERIOD` s while they hold unacknowledged messages.  A profile the user chose
 (``FASTRTPS_DEFAULT_PROFILES_FILE``, ``DEFAULT_FASTRTPS_PROFILES.xml`` in the working
 directory, ``SKIP_DEFAULT_XML_FILE``) or another middleware is left alone.
 """
@@ -17,12 +23,14 @@ import os
 from pathlib import Path
 from typing import MutableMapping, Sequence
 
-__all__ = ["PROFILE", "ANNOUNCEMENT_PERIOD", "DISCOVERY_SETTLE", "use_project_profile",
-           "participant_of"]
+__all__ = ["PROFILE", "ANNOUNCEMENT_PERIOD", "HEARTBEAT_PERIOD", "DISCOVERY_SETTLE",
+           "use_project_profile", "participant_of"]
 
 PROFILE = Path(__file__).with_name("fastdds_profile.xml")
 #: [s] the profile's ``leaseAnnouncement``
 ANNOUNCEMENT_PERIOD = 0.25
+#: [s] the profile's data writers' ``heartbeatPeriod``
+HEARTBEAT_PERIOD = 0.05
 #: [s] from a participant's appearance until every running process has matched it:
 #: one announcement period, plus the endpoint exchange, with margin for a loaded machine
 DISCOVERY_SETTLE = 0.75

@@ -85,8 +85,9 @@ OTHERS_CHECK_PERIOD = 1.0
 WAITING_LOG_PERIOD = 5.0
 #: real time, before the first state: wall seconds between two looks for the controller
 WAIT_CHECK = 0.02
-#: wall seconds a diverged run waits for its last diagnostics to be acknowledged
-FINAL_DIAGNOSTICS_TIMEOUT = 1.0
+#: wall seconds an ending run waits, per topic, for its subscribers to acknowledge its
+#: last messages (reliable QoS) before the process exits
+FINAL_ACK_TIMEOUT = 1.0
 
 
 class SimNode(Node):
@@ -123,6 +124,7 @@ class SimNode(Node):
         self._running = False
         self._waiting_since = 0.0
         self._wall_start = 0.0
+        self._wall_end: float | None = None      # the run's end (finished or diverged)
         #: lock-step, before the first command: what the simulator waits for (None: nothing)
         self.waiting_for: str | None = None
         self._waiting_log = Throttle(WAITING_LOG_PERIOD)
@@ -430,18 +432,35 @@ class SimNode(Node):
     def _end_finished(self) -> None:
         """The run reached ``duration``: one summary line, and with ``exit_on_finish``
         the process ends with status 0 once the last messages are out."""
+        self._wall_end = time.monotonic()
         self._topics.flush()
         self.get_logger().info(f"finished: {self._summary()}")
         if self._config.exit_on_finish:
-            for publisher in (self._topics.joints, self._pub_diag):
-                publisher.wait_for_all_acked(Duration(seconds=FINAL_DIAGNOSTICS_TIMEOUT))
+            self._await_acknowledgements(self._topics.joints, self._pub_diag)
             self.exit_code = 0
+
+    def _await_acknowledgements(self, *publishers: Any) -> None:
+        """Before the process exits: wait until the subscribers of ``publishers`` have
+        acknowledged every message (FINAL_ACK_TIMEOUT s per topic), and name the topics
+        where one did not (a frozen or overloaded recorder may have missed the end)."""
+        late = [publisher.topic_name for publisher in publishers
+                if not publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT))]
+        if late:
+            self.get_logger().warning(
+                f"a subscriber of {' and '.join(late)} did not acknowledge the run's last "
+                f"messages within {FINAL_ACK_TIMEOUT:g} s: it may have missed them")
+
+    @property
+    def run_wall_time(self) -> float:
+        """Wall seconds from the first state of the run to the newest (to the last once
+        it has ended): the real-time factor's denominator."""
+        return max((self._wall_end or time.monotonic()) - self._wall_start, 1e-9)
 
     def _summary(self) -> str:
         """Simulated and wall time, real-time factor, missed, rejected and saturated
         commands of the run so far."""
         plant, actuation = self._plant, self._plant.actuation
-        wall = max(time.monotonic() - self._wall_start, 1e-9)
+        wall = self.run_wall_time
         return (f"{plant.simulator.t:.3f} s simulated in {wall:.2f} s wall (real-time factor "
                 f"{plant.simulator.t / wall:.2f}), {actuation.missed} missed, "
                 f"{sum(self._gate.rejected.values())} rejected, {actuation.saturation_steps} "
@@ -461,12 +480,13 @@ class SimNode(Node):
         """Report the end at the last good state (module docstring): one error line, the
         final diagnostics, and with a ``duration`` the exit status once they are out."""
         ending = self._config.duration > 0.0
+        self._wall_end = time.monotonic()
         self._topics.flush()
         self.get_logger().error(f"{self._plant.divergence}; simulation stopped"
                                 + (f", exiting with status {DIVERGED_EXIT_CODE}" if ending else ""))
         self._publish_diagnostics(self._stamp())
         if ending:
-            self._pub_diag.wait_for_all_acked(Duration(seconds=FINAL_DIAGNOSTICS_TIMEOUT))
+            self._await_acknowledgements(self._pub_diag)
             self.exit_code = DIVERGED_EXIT_CODE
 
     def _stamp(self) -> Time:
@@ -534,7 +554,7 @@ class SimNode(Node):
     def _publish_diagnostics(self, stamp: Time) -> None:
         self._check_other_state_publishers()
         plant, sim, actuation = self._plant, self._plant.simulator, self._plant.actuation
-        wall = max(time.monotonic() - self._wall_start, 1e-9)
+        wall = self.run_wall_time
         values = {
             "mode": self._config.mode,
             "peer_mode": self._peer.peer_mode,
