@@ -14,9 +14,11 @@ Peers, measured in the same run: a bare rclpy 1 kHz timer in this process, spun 
 same way (``bare_timer_period_*``), and bench/bare_peer.py: the same contract as
 simulator + controller between two bare rclpy processes doing no work
 (``bare_fresh_fraction``, ``bare_round_trip_us_*``); ``fresh_vs_bare`` is ours over
-that.  Each figure is the median over ROUNDS rounds, each round our graph then the
-peer (``*_rounds`` list the fresh fractions of every round): this machine's speed
-drifts by tens of percent between minutes.
+that, and ``period_p99_vs_bare`` our command period p99 over the peer's reply period
+p99, each the median of the rounds' own ratios.  Each figure is the median over
+ROUNDS rounds, each round our graph then the peer (``*_rounds`` list the fresh
+fractions of every round): this machine's speed drifts by tens of percent between
+minutes.
 
 The loop-settings variant (``rt_*``): the same graph with the simulator and the
 controller at ``thread_priority`` 50, ``lock_memory`` and ``cpu_affinity`` (simulator on
@@ -115,6 +117,8 @@ def run(rounds_wanted: int = ROUNDS) -> dict:
         out[key] = _median([bare[key] for _, bare in rounds])
     out["fresh_vs_bare"] = _median([round(ours["fresh_command_fraction"] / bare["bare_fresh_fraction"], 4)
                                     for ours, bare in rounds])
+    out["period_p99_vs_bare"] = _median([round(ours["period_p99_ms"] / bare["bare_reply_period_p99_ms"], 4)
+                                         for ours, bare in rounds])
     out["fresh_command_fraction_rounds"] = [ours["fresh_command_fraction"] for ours, _ in rounds]
     out["bare_fresh_fraction_rounds"] = [bare["bare_fresh_fraction"] for _, bare in rounds]
     out["period_p99_ms_rounds"] = [ours["period_p99_ms"] for ours, _ in rounds]
@@ -123,6 +127,8 @@ def run(rounds_wanted: int = ROUNDS) -> dict:
             out[f"rt_{key}"] = _median([rt[key] for rt, _ in tuned])
     out["rt_fresh_vs_bare"] = _median([round(rt["fresh_command_fraction"] / bare["bare_fresh_fraction"], 4)
                                        for rt, bare in tuned])
+    out["rt_period_p99_vs_bare"] = _median([round(rt["period_p99_ms"] / bare["bare_reply_period_p99_ms"], 4)
+                                            for rt, bare in tuned])
     out["rt_fresh_command_fraction_rounds"] = [rt["fresh_command_fraction"] for rt, _ in tuned]
     out["rt_period_p99_ms_rounds"] = [rt["period_p99_ms"] for rt, _ in tuned]
     out["rt_settings"] = {node: " ".join(values) for node, values in LOOP_SETTINGS.items()}
