@@ -325,10 +325,11 @@ def test_record_refuses_contradicting_options(tmp_path, options, words):
 
 
 @pytest.mark.parametrize("options, words", [
-    (["--law", "objct_space"], ["--law 'objct_space': unknown law", "known: joint_space, "
-                                "object_space, object_space_force", "install its package"]),
+    (["--law", "objct_space"], ["--law: unknown control law 'objct_space' (did you mean "
+                                "'object_space'?); known laws: joint_space, object_space, "
+                                "object_space_force", "install its package"]),
     (["--law", "joint_space", "--switch-at", "1", "--switch-to", "nope"],
-     ["--switch-to 'nope': unknown law"]),
+     ["--switch-to: unknown control law 'nope'; known laws: "]),
 ])
 def test_record_refuses_a_law_no_controller_knows(tmp_path, options, words):
     """The law names the run in `analyze`: a typo would name it wrongly for good."""

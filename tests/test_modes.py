@@ -277,7 +277,7 @@ def test_the_command_prints_the_table_and_writes_json(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--laws", "nope"], "unknown law 'nope'"),
+    (["--laws", "nope"], "--laws: unknown control law 'nope'; known laws: "),
     (["--laws", "joint_space", "joint_space"], "twice"),
     (["--laws"], "expected at least one argument"),
     (["--gain-scales", "0"], "out of range"),

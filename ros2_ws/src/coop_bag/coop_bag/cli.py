@@ -238,14 +238,14 @@ def _ros_init(ros_args: list[str]) -> None:
 
 def _check_laws(*names: str | None) -> None:
     """BagError unless each name given is a law the controller knows (a plugin's too)."""
-    from coop_control.laws import available_laws
+    from coop_control.laws import UnknownLawError, law_class
 
-    laws = available_laws()
     for option, name in zip(("--law", "--switch-to"), names):
-        if name is not None and name not in laws:
-            known = ", ".join(sorted(laws))
-            raise BagError(f"{option} {name!r}: unknown law; known: {known} "
-                           "(a law of your own: install its package; README, 'Tutorial: add a law')")
+        if name is not None:
+            try:
+                law_class(name, option)
+            except UnknownLawError as exc:
+                raise BagError(str(exc)) from None
 
 
 def _record(args: argparse.Namespace, ros_args: list[str]) -> int:

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+from coop_model.choices import did_you_mean
+
 from .errors import BagError
 
 __all__ = ["split_ros_args", "check_ros_args", "assigned", "ROS_ARGS_HELP", "NODE_PARAMETERS"]
@@ -52,8 +54,7 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     (``-p name:=v`` or ``-p NODE:name:=v``, NODE this node, perhaps renamed with
     ``-r __node:=``) and each key of the node's section of a ``--params-file`` names one
     of its parameters (rcl would drop any other silently)."""
-    import difflib
-
+    
     from rclpy.impl.implementation_singleton import rclpy_implementation as rcl
     from rclpy.utilities import remove_ros_args
 
@@ -83,11 +84,10 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
             raise BagError(f"-p {value[0]}: names node {node!r}, but this command runs only "
                            f"{' or '.join(sorted(names))}")
         if name not in NODE_PARAMETERS:
-            close = difflib.get_close_matches(name, NODE_PARAMETERS, n=1, cutoff=0.6)
-            hint = f"did you mean '{close[0]}'? " if close else ""
-            raise BagError(f"-p {value[0]}: unknown parameter of {node_name} ({hint}it has "
+            raise BagError(f"-p {value[0]}: unknown parameter of {node_name}"
+                           f"{did_you_mean(name, NODE_PARAMETERS)}: it has "
                            f"{' and '.join(NODE_PARAMETERS)}; the rest are coop_bag's "
-                           f"options, see --help)")
+                           f"options, see --help")
     try:
         remove_ros_args(["coop_bag", *ros_args])
     except rcl.UnknownROSArgsError as exc:

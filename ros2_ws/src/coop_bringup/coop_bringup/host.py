@@ -100,11 +100,8 @@ def preflight(sections: list[str], command_line: CommandLineParameters, ros_argu
     values = {section: _resolved(command_line, section) for section in sections}
     sim, controller, ik = (values.get(s) for s in ("coop_sim", "coop_controller", "coop_ik"))
     if controller is not None:
-        from coop_control.laws import available_laws
-        laws = available_laws()
-        if controller["control_law"] not in laws:
-            raise ParameterError(f"parameter 'control_law': unknown control law "
-                                 f"{controller['control_law']!r}; known laws: {', '.join(sorted(laws))}")
+        from coop_control.laws import law_class
+        law_class(controller["control_law"], "parameter 'control_law'")
     if sim and controller and sim["mode"] != controller["mode"]:
         raise ParameterError(f"the simulator runs {sim['mode']} and the controller "
                              f"{controller['mode']}: give both the same mode (-p mode:=...)")

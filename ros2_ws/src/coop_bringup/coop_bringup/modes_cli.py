@@ -15,7 +15,6 @@ a loop unstable at one, is a row of the table, as in ``coop_sweep``).
 from __future__ import annotations
 
 import argparse
-import difflib
 import json
 import math
 import os
@@ -26,6 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from coop_model.choices import check_names, check_unique
 from coop_model.parameters import ParameterError
 
 from .runs import STOP
@@ -78,24 +78,6 @@ def add_modes_parser(sub) -> argparse.ArgumentParser:
     return parser
 
 
-def _unique(option: str, values) -> None:
-    seen = set()
-    for value in values:
-        if value in seen:
-            raise ParameterError(f"{option} names {value!r} twice")
-        seen.add(value)
-
-
-def _check_names(option: str, names, known, what: str) -> None:
-    for name in names:
-        if name not in known:
-            close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ParameterError(f"{option}: unknown {what} {name!r}{hint}; known: "
-                                 f"{', '.join(sorted(known))}")
-    _unique(option, names)
-
-
 def check_json_output(path: Path, force: bool) -> None:
     """``path`` may receive the JSON document: new, or (with ``force``) a document of
     an earlier ``case_study modes``, in a writable directory; never a link."""
@@ -124,24 +106,23 @@ class _Plan:
     """The validated options: what :func:`run_modes` computes."""
 
     def __init__(self, args: argparse.Namespace) -> None:
-        from coop_control.laws import available_laws
+        from coop_control.laws import available_laws, check_law_names
         from coop_model.cooperative import CooperativeModel
 
         from .closed_loop import LOOP_PARAMETERS, CaseStudyTask
         from .modes import DEFAULT_GAIN_SCALES, DEFAULT_SCALED_GAINS, DEFAULT_TOLERANCE
         from .run_options import RunOptions
         from .sweep import MAX_GAIN_SCALE, SCALABLE_GAINS
-        known = available_laws()
-        self.laws = list(args.laws) if args.laws is not None else list(known)
-        _check_names("--laws", self.laws, known, "law")
+        self.laws = list(args.laws) if args.laws is not None else list(available_laws())
+        check_law_names("--laws", self.laws, ParameterError)
         self.gain_scales = [float(s) for s in (args.gain_scales or DEFAULT_GAIN_SCALES)]
         for scale in self.gain_scales:
             if not (math.isfinite(scale) and 0.0 < scale <= MAX_GAIN_SCALE):
                 raise ParameterError(f"--gain-scales: {scale!r} is out of range: a gain scale must be "
                                      f"finite and in (0, {MAX_GAIN_SCALE:g}]")
-        _unique("--gain-scales", self.gain_scales)
+        check_unique("--gain-scales", self.gain_scales, ParameterError)
         self.scaled_gains = list(args.scaled_gains or DEFAULT_SCALED_GAINS)
-        _check_names("--scaled-gains", self.scaled_gains, SCALABLE_GAINS, "gain")
+        check_names("--scaled-gains", "gain", "gains", self.scaled_gains, SCALABLE_GAINS, ParameterError)
         tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
         if not (math.isfinite(tolerance) and 0.0 < tolerance <= _MAX_TOLERANCE):
             raise ParameterError(f"--tolerance must lie in (0, {_MAX_TOLERANCE:g}], got {tolerance}")

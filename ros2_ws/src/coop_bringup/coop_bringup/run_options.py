@@ -46,12 +46,11 @@ class RunOptions:
                  switch_at: float | None, switch_to: str | None, record: Path | None,
                  thresholds: VerdictThresholds = VerdictThresholds(), mode: str = "lock_step",
                  processes: bool = False) -> None:
-        from coop_control.laws import available_laws
+        from coop_control.laws import law_class
         from coop_ros.parameters import check_values
-        laws = available_laws()
-        for name in (law, switch_to):
-            if name is not None and name not in laws:
-                raise ParameterError(f"unknown law {name!r}; known: {', '.join(sorted(laws))}")
+        for option, name in (("--law", law), ("--switch-to", switch_to)):
+            if name is not None:
+                law_class(name, option)
         _finite(duration, "--duration", 0.0, 1e6)
         if mode not in MODES:
             raise ParameterError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")

@@ -155,19 +155,9 @@ def _integer(option: str, value, low: int, high: int, what: str) -> int:
 
 def _validate(options: StudyOptions) -> tuple[tuple[str, ...], int, dict[str, float]]:
     """The laws, the jobs and the limits of valid options (StudyError otherwise)."""
-    import difflib
-    from coop_control.laws import available_laws
-    known = sorted(available_laws())
+    from coop_control.laws import available_laws, check_law_names
     laws = tuple(options.laws) or tuple(available_laws())
-    for law in laws:
-        if law not in known:
-            close = difflib.get_close_matches(law, known, n=1, cutoff=0.6)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise StudyError(f"--laws: unknown control law {law!r}{hint}; known laws: "
-                             f"{', '.join(known)}")
-    if len(set(laws)) != len(laws):
-        twice = next(law for law in laws if laws.count(law) > 1)
-        raise StudyError(f"--laws: {twice!r} is listed twice; list each law once")
+    check_law_names("--laws", laws, StudyError)
     _integer("--cases", options.cases, 1, MAX_CASES, "the number of cases")
     if options.sampler not in SAMPLERS:
         raise StudyError(f"--sampler: unknown sampler {options.sampler!r}; known: "

@@ -101,9 +101,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _options(args: argparse.Namespace) -> StudyOptions:
-    if args.laws is not None and not _names(args.laws):
-        from coop_control.laws import available_laws
-        raise StudyError(f"--laws: no laws given; known laws: {', '.join(sorted(available_laws()))}")
+    if args.laws is not None:            # given, even empty: checked as given
+        from coop_control.laws import check_law_names
+        check_law_names("--laws", _names(args.laws), StudyError)
     limits, given = dict(DEFAULT_LIMITS), {}
     for name, value in args.limit or ():
         if name in given and given[name] != value:

@@ -52,7 +52,6 @@ settings.
 """
 from __future__ import annotations
 
-import difflib
 import math
 import numbers
 from dataclasses import dataclass
@@ -60,6 +59,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+
+from coop_model.choices import did_you_mean
 
 __all__ = ["DISTRIBUTIONS", "MODEL_QUANTITIES", "SENSOR_QUANTITIES", "ACTUATION_QUANTITIES",
            "QUANTITY_ORDER", "MAX_DELAY_PERIODS", "MAX_FRICTION_SLOPE", "StudyFileError", "Distribution", "Quantity",
@@ -350,11 +351,6 @@ class _Where:
                               f"{self.source}: {problem}")
 
 
-def _suggest(name: str, known: Sequence[str]) -> str:
-    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
 def _number(w: _Where, where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise w.error(where, f"must be a number, got {value!r}")
@@ -385,14 +381,14 @@ def _distribution(w: _Where, where: str, value: Any, quantity: Quantity,
         raise w.error(where, f"no 'distribution' given; one of {', '.join(DISTRIBUTIONS)}")
     if kind not in DISTRIBUTIONS:
         raise w.error(f"{where}.distribution", f"unknown distribution {kind!r}"
-                      f"{_suggest(kind, DISTRIBUTIONS)}; known: {', '.join(DISTRIBUTIONS)}")
+                      f"{did_you_mean(kind, DISTRIBUTIONS)}; known: {', '.join(DISTRIBUTIONS)}")
     keys = _KEYS[kind]
     options = ("relative",) if kind == "fixed" else _OPTIONS
     for key in value:
         if key != "distribution" and key not in keys and key not in options:
             allowed = ", ".join(keys + options)
             raise w.error(f"{where}.{key}", f"not a key of a {kind} distribution"
-                          f"{_suggest(key, keys + options)}; it takes {allowed}")
+                          f"{did_you_mean(key, keys + options)}; it takes {allowed}")
     for key in keys:
         if key not in value:
             raise w.error(where, f"a {kind} distribution needs {', '.join(keys)}; "
@@ -483,7 +479,7 @@ def parse_study(document: Any, source: str = "study file", links: int = 3) -> St
                           f"{type(document).__name__}")
     for key in document:
         if key not in _TOP_KEYS:
-            raise w.error(str(key), f"unknown key{_suggest(key, _TOP_KEYS)}; a study file holds "
+            raise w.error(str(key), f"unknown key{did_you_mean(key, _TOP_KEYS)}; a study file holds "
                                     f"{', '.join(_TOP_KEYS)}")
     description = document.get("description", "")
     if not isinstance(description, str):
@@ -494,7 +490,7 @@ def parse_study(document: Any, source: str = "study file", links: int = 3) -> St
         where = f"model.{name}"
         if name not in MODEL_QUANTITIES:
             other = table.get(name)
-            hint = f"; {name} belongs in '{other.section}'" if other else _suggest(name, MODEL_QUANTITIES)
+            hint = f"; {name} belongs in '{other.section}'" if other else did_you_mean(name, MODEL_QUANTITIES)
             raise w.error(where, f"unknown model parameter{hint}; known: "
                                  f"{', '.join(MODEL_QUANTITIES)} (dotted names)")
         if not isinstance(entry, Mapping):
@@ -503,7 +499,7 @@ def parse_study(document: Any, source: str = "study file", links: int = 3) -> St
                                  f"believe), got {entry!r}")
         for key in entry:
             if key not in (PLANT, "belief"):
-                raise w.error(f"{where}.{key}", f"unknown key{_suggest(key, (PLANT, 'belief'))}; "
+                raise w.error(f"{where}.{key}", f"unknown key{did_you_mean(key, (PLANT, 'belief'))}; "
                                                 f"a model parameter gives 'plant' and 'belief'")
         for key in (PLANT, "belief"):
             if key not in entry:
@@ -520,7 +516,7 @@ def parse_study(document: Any, source: str = "study file", links: int = 3) -> St
             where = f"{section}.{name}"
             if name not in names:
                 other = table.get(name)
-                hint = f"; {name} belongs in '{other.section}'" if other else _suggest(name, names)
+                hint = f"; {name} belongs in '{other.section}'" if other else did_you_mean(name, names)
                 raise w.error(where, f"unknown {section} quantity{hint}; known: {', '.join(names)}")
             parsed.append((name, _distribution(w, where, value, table[name], allow_relative=False)))
         sections[section] = tuple(parsed)

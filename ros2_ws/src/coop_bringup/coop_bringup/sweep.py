@@ -43,7 +43,6 @@ status stops the sweep.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import hashlib
 import json
 import math
@@ -59,6 +58,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from coop_model.choices import check_names, check_unique
 from coop_model.parameters import (CaseStudyParameters, ParameterError, check_parameter_file,
                                    load_parameter_file)
 from coop_model.verdict import VerdictThresholds
@@ -179,32 +179,6 @@ def _worker_init(params_file: str, duration: float) -> None:
 
 # -- validation (nothing is written before it passes) ---------------------------------------
 
-def _suggestion(name: str, known: Sequence[str]) -> str:
-    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def _check_unique(option: str, values: Sequence) -> None:
-    seen = set()
-    for value in values:
-        if value in seen:
-            raise SweepError(f"{option}: {value!r} is listed twice; list each value once")
-        seen.add(value)
-
-
-def _check_names(option: str, what: str, plural: str, names: Sequence[str],
-                 known: Sequence[str]) -> None:
-    """``names`` is non-empty, without repeats, and every name is ``known``."""
-    listing = ", ".join(known)
-    if not names:
-        raise SweepError(f"{option}: no {plural} given; known {plural}: {listing}")
-    for name in names:
-        if name not in known:
-            raise SweepError(f"{option}: unknown {what} {name!r}{_suggestion(name, known)}; "
-                             f"known {plural}: {listing}")
-    _check_unique(option, names)
-
-
 def _check_range(option: str, value, low: float, high: float, what: str,
                  note: str = "") -> None:
     """``value`` is a finite real number in (low, high]."""
@@ -222,13 +196,13 @@ def _check_numbers(option: str, values: Sequence, low: float, high: float, what:
                          f"({low:g}, {high:g}]{note}")
     for value in values:
         _check_range(option, value, low, high, what, note)
-    _check_unique(option, values)
+    check_unique(option, values, SweepError)
 
 
 def _validate_grid(grid: SweepGrid, nominal_radius: float) -> None:
-    from coop_control.laws import available_laws
-    _check_names("--laws", "control law", "laws", grid.laws, sorted(available_laws()))
-    _check_names("--scaled-gains", "gain", "gains", grid.scaled_gains, SCALABLE_GAINS)
+    from coop_control.laws import check_law_names
+    check_law_names("--laws", grid.laws, SweepError)
+    check_names("--scaled-gains", "gain", "gains", grid.scaled_gains, SCALABLE_GAINS, SweepError)
     _check_numbers("--radius-errors", grid.radius_errors_mm, -1e3 * nominal_radius,
                    MAX_RADIUS_ERROR_MM, "radius errors [mm]", f" (the true radius, nominal "
                    f"{nominal_radius:g} m + error, must stay positive)")

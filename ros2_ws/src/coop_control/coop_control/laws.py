@@ -39,9 +39,10 @@ import importlib.metadata
 import warnings
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar, Mapping
+from typing import ClassVar, Mapping, Sequence
 
 import numpy as np
+from coop_model.choices import check_unique, did_you_mean
 from coop_model.cooperative import CooperativeModel
 from coop_model.kernels import half_object_weight, jacobian_gravity
 from coop_model.parameters import Gains, ParameterError
@@ -60,6 +61,8 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "plugin_errors",
     "available_laws",
+    "law_class",
+    "check_law_names",
     "make_law",
     "validate_diagonal_gain",
 ]
@@ -337,15 +340,34 @@ def available_laws() -> dict[str, type[ControlLaw]]:
     return laws
 
 
-def make_law(name: str, model: CooperativeModel, gains: Gains, **options) -> ControlLaw:
-    """Build the law registered as ``name``; an unknown name is an
-    :class:`UnknownLawError` (a ParameterError) listing the known ones.  ``options``
-    are passed on to the law's constructor (e.g. ``control_period=`` for
-    ``object_space_force``)."""
+def law_class(name: object, where: str = "") -> type[ControlLaw]:
+    """The class of the law registered as ``name``, plug-ins included; else an
+    :class:`UnknownLawError` (a ParameterError) prefixed with ``where`` (the option or
+    parameter that gave it), with the closest known name and every known one."""
     laws = available_laws()
-    try:
-        cls = laws[name]
-    except (KeyError, TypeError):
-        raise UnknownLawError(f"unknown control law {name!r}; known laws: "
-                              f"{', '.join(sorted(laws))}") from None
-    return cls(model, gains, **options)
+    if isinstance(name, str) and name in laws:
+        return laws[name]
+    hint = did_you_mean(name, laws) if isinstance(name, str) else ""
+    raise UnknownLawError(f"{where + ': ' if where else ''}unknown control law {name!r}{hint}; "
+                          f"known laws: {', '.join(sorted(laws))} (a law of your own: install "
+                          f"its package; README, 'Tutorial: add a law')")
+
+
+def check_law_names(option: str, names: Sequence[str], error: type[Exception]) -> None:
+    """``names`` (an option's list, ``--laws``) is not empty, each a known law
+    (:func:`law_class`), none twice; else ``error`` with the reason."""
+    if not names:
+        raise error(f"{option}: no laws given; known laws: {', '.join(sorted(available_laws()))}")
+    for name in names:
+        try:
+            law_class(name, option)
+        except UnknownLawError as exc:
+            raise error(str(exc)) from None
+    check_unique(option, names, error)
+
+
+def make_law(name: str, model: CooperativeModel, gains: Gains, **options) -> ControlLaw:
+    """Build the law registered as ``name`` (:func:`law_class`: an unknown name is an
+    :class:`UnknownLawError`).  ``options`` are passed on to the law's constructor (e.g.
+    ``control_period=`` for ``object_space_force``)."""
+    return law_class(name)(model, gains, **options)

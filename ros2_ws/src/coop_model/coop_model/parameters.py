@@ -20,6 +20,8 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from .choices import did_you_mean
+
 __all__ = [
     "ParameterError",
     "load_parameter_file",
@@ -155,8 +157,7 @@ def check_sections(sections: Mapping[str, Mapping[str, Any]], source: str,
                    node_name: str | None = None, namespace: str = "/") -> None:
     """:func:`check_parameter_file` on a parameter file's sections ({section: flattened
     parameters}) read from ``source`` (named in the error)."""
-    import difflib
-
+    
     from . import schema
     own = set(node_sections(node_name, namespace)) if node_name else set()
     problems: list[str] = []
@@ -167,9 +168,7 @@ def check_sections(sections: Mapping[str, Mapping[str, Any]], source: str,
         elif bare in schema.NODES:
             problems += schema.unknown_keys(bare, values)
         else:
-            close = difflib.get_close_matches(section, list(schema.SECTIONS), n=1, cutoff=0.6)
-            problems.append(f"unknown section '{section}'" + (f" (did you mean '{close[0]}'?)"
-                                                               if close else ""))
+            problems.append(f"unknown section '{section}'{did_you_mean(section, schema.SECTIONS)}")
     if problems:
         raise ParameterError(f"{source}: " + "; ".join(problems))
 

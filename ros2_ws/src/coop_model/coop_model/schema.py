@@ -14,12 +14,12 @@ its own parameters.  Units are SI, angles in radians.
 """
 from __future__ import annotations
 
-import difflib
 import math
 import re
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
+from .choices import did_you_mean
 from .joints import JOINT_NAMES
 
 __all__ = ["Parameter", "SHARED", "NODES", "SECTIONS", "RENAMED", "parameters_of", "lookup",
@@ -386,9 +386,8 @@ def unknown_keys(section: str, keys: Iterable[str]) -> list[str]:
         if renamed:
             problems.append(f"parameter '{key}' in section '{section}' is now called '{renamed}'")
             continue
-        close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.6)
-        hint = f" (did you mean '{close[0]}'?)" if close else ""
-        problems.append(f"unknown parameter '{key}' in section '{section}'{hint}")
+        problems.append(f"unknown parameter '{key}' in section '{section}'"
+                        f"{did_you_mean(key, sorted(known))}")
     return problems
 
 

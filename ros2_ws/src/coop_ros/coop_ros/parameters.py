@@ -13,7 +13,6 @@ changes, refusal counts.
 """
 from __future__ import annotations
 
-import difflib
 import sys
 import weakref
 from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
@@ -25,6 +24,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 
 from coop_model import schema
+from coop_model.choices import did_you_mean
 from coop_model.command_line import CommandLineParameters
 from coop_model.parameters import ParameterError
 
@@ -56,10 +56,9 @@ def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequ
     known = sorted({p.name for section in sections for p in schema.parameters_of(section)})
     for kind, value in command_line.sources:
         if kind == "param" and all(schema.unknown_keys(section, [value[0]]) for section in sections):
-            close = difflib.get_close_matches(value[0], known, n=1, cutoff=0.6)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
             raise ParameterError(f"-p: unknown parameter '{value[0]}': none of the hosted nodes "
-                                 f"({', '.join(sections)}) declares it{hint} (docs/parameters.md)")
+                                 f"({', '.join(sections)}) declares it{did_you_mean(value[0], known)} "
+                                 f"(docs/parameters.md)")
 
 
 def descriptor(parameter: schema.Parameter, section: str) -> ParameterDescriptor:
