@@ -8,9 +8,33 @@ import signal
 import subprocess
 import sys
 from concurrent.futures import Executor
+from dataclasses import dataclass
 from typing import Iterable, Iterator
 
-__all__ = ["stop_processes", "sigint_blocked", "pool_worker_start", "shutdown_pool", "stop_workers"]
+__all__ = ["stop_processes", "sigint_blocked", "pool_worker_start", "shutdown_pool", "stop_workers",
+           "Stopping"]
+
+
+@dataclass(frozen=True)
+class Stopping:
+    """What a command running a pool of workers (``coop_sweep``, ``coop_study``) says
+    on Ctrl-C: it lets the ``items`` in flight end, and at a second Ctrl-C stops at
+    once, the ones done being ``kept`` (cached, kept)."""
+
+    command: str
+    items: str
+    kept: str
+
+    def first(self) -> None:
+        """Say, once, that the command stops after the items in flight."""
+        print(f"{self.command}: stopping once the {self.items} in flight end (Ctrl-C again: "
+              f"at once)", file=sys.stderr, flush=True)
+
+    @property
+    def again(self) -> str:
+        """The line of a second Ctrl-C (:func:`stop_workers`)."""
+        return (f"{self.command}: interrupted again: stopped at once, without the {self.items} "
+                f"in flight (those done are {self.kept})")
 
 
 def pool_worker_start() -> None:

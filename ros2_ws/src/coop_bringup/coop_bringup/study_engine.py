@@ -39,7 +39,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Sequence
 
-from .processes import pool_worker_start, shutdown_pool, sigint_blocked, stop_workers
+from .processes import Stopping, pool_worker_start, shutdown_pool, sigint_blocked, stop_workers
 from .study_case import CaseResult, CaseTask, error_result, run_case
 
 __all__ = ["ENGINES", "EngineError", "LocalEngine", "DaskEngine", "open_engine",
@@ -59,9 +59,8 @@ WORKERLESS_WARNING = 5.0
 Done = Callable[[CaseResult], None]
 
 
-#: said when a second Ctrl-C stops a local study at once
-INTERRUPTED_AGAIN = ("coop_study: interrupted again: stopped at once, without the cases in "
-                     "flight (those done are kept)")
+#: what a local study says on Ctrl-C, and on a second one
+_STOPPING = Stopping("coop_study", "cases", "kept")
 
 
 class EngineError(RuntimeError):
@@ -161,12 +160,11 @@ class LocalEngine:
             return None
         except KeyboardInterrupt:
             stopping = True
-            print("coop_study: stopping once the cases in flight end (Ctrl-C again: at once)",
-                  file=sys.stderr, flush=True)
+            _STOPPING.first()
             self._drain(flight, done)
             raise
         finally:
-            shutdown_pool(pool, INTERRUPTED_AGAIN if stopping else None)
+            shutdown_pool(pool, _STOPPING.again if stopping else None)
 
     @staticmethod
     def _drain(flight: dict[Future, CaseTask], done: Done) -> None:
@@ -180,7 +178,7 @@ class LocalEngine:
                     continue
                 done(result)
         except KeyboardInterrupt:
-            stop_workers(INTERRUPTED_AGAIN)
+            stop_workers(_STOPPING.again)
             raise
 
 

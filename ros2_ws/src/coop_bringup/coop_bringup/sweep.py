@@ -65,7 +65,7 @@ from coop_model.verdict import VerdictThresholds
 
 from .closed_loop import CaseStudyTask
 from .config import parameter_file
-from .processes import pool_worker_start, shutdown_pool, sigint_blocked
+from .processes import Stopping, pool_worker_start, shutdown_pool, sigint_blocked
 from .sweep_outputs import internal_force_slopes, replace_file, write_csv, write_plots
 from .sweep_point import (CSV_FIELDS, FAILED_STATUSES, STATUSES, STEADY_SPAN, blank_row,
                           effort_limit, point_setup, run_point)
@@ -82,6 +82,8 @@ DEFAULT_GAIN_SCALES = (0.5, 1.0, 2.0)
 DEFAULT_SCALED_GAINS = ("kp", "k_object", "kf", "ki")
 #: the gains a scale may multiply (the anti-windup clamp and the squeeze are not gains)
 SCALABLE_GAINS = ("kp", "kd", "k_object", "kf", "ki")
+#: what the sweep says on Ctrl-C, and on a second one
+_STOPPING = Stopping("coop_sweep", "points", "cached")
 
 #: Ranges of the options (module docstring).
 MAX_RADIUS_ERROR_MM = 1000.0
@@ -413,12 +415,10 @@ def _compute(todo, rows, out_dir: Path, params_file: str, grid: SweepGrid, diges
                 finish(point, row)
         except KeyboardInterrupt:
             stopping = True
-            print("coop_sweep: stopping once the points in flight end (Ctrl-C again: at once)",
-                  file=sys.stderr, flush=True)
+            _STOPPING.first()
             raise
         finally:                            # Ctrl-C: the running points end, no new one
-            shutdown_pool(pool, "coop_sweep: interrupted again: stopped at once, without "
-                                "the points in flight (those done are cached)" if stopping else None)
+            shutdown_pool(pool, _STOPPING.again if stopping else None)
     finally:
         if bar is not None:
             bar.close()
