@@ -146,8 +146,14 @@ def test_the_runners_recorder_command_attaches_each_value_and_has_its_own_namesp
     (["sim", "controller", "--ros-args", "-r", "__node:=foo"],
      "-r __node:=foo would give every hosted node that name"),
     (["sim", "--ros-args", "-p", "duration:=-1.0"], "'duration' (-p) must"),
+    (["sim", "controller", "--ros-args", "-p", "coop_ik:goal_pose:=[0.3, 0.3, 0.0]"],
+     "-p coop_ik:goal_pose: names node 'coop_ik', but this process runs only coop_sim and "
+     "coop_controller"),
+    (["sim", "controller", "--ros-args", "-p", "coop_controller:duration:=1.0"],
+     "-p coop_controller:duration: unknown parameter 'duration' of coop_controller"),
+    (["sim", "controller", "--ros-args", "-p", "coop_sim:duration:=-1.0"], "'duration' (-p) must"),
 ], ids=["none", "unknown", "twice", "undeclared_p", "misspelt_p", "unknown_law", "ik_on_clock", "rename_all",
-        "bad_value"])
+        "bad_value", "scoped_to_a_node_not_hosted", "scoped_to_a_node_lacking_it", "scoped_bad_value"])
 def test_a_bad_host_command_line_is_one_line_and_status_1(argv, message):
     result = subprocess.run([str(venv_executable("coop_host")), *argv], capture_output=True,
                             text=True, timeout=120, stdin=subprocess.DEVNULL)

@@ -74,8 +74,20 @@ def test_p_values_are_read_as_yaml_and_other_ros_arguments_are_left_for_rcl():
     assert resolved["gains.kd"][0] == [1.0, 2.0] and resolved["autostart"][0] is False
 
 
+def test_a_node_scoped_p_applies_to_that_node_only_as_rcl_reads_it():
+    _, command_line = split_ros_arguments(
+        ["exe", "--ros-args", "-p", "coop_sim:true_radius:=0.11", "-p", "coop_controller:kp:=1.0",
+         "-p", "gains.kd:=[1.0]"])
+    assert command_line.resolve("coop_sim") == {"true_radius": (0.11, "-p"), "gains.kd": ([1.0], "-p")}
+    assert command_line.resolve("coop_controller") == {"kp": (1.0, "-p"), "gains.kd": ([1.0], "-p")}
+    assert command_line.foreign(["coop_sim"]) == "coop_controller:kp"
+    assert command_line.foreign(["coop_sim", "coop_controller"]) is None
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--ros-args", "-p"], "-p needs a value"),
+    (["--ros-args", "-p", "/coop_sim:duration:=1.0"], "no '/'"),
+    (["--ros-args", "-p", "coop_sim::=1.0"], "a node-scoped -p is NODE:name:=value"),
     (["--ros-args", "-p", "kd"], "expected name:=value"),
     (["--ros-args", "-p", "kd:=[1,"], "not valid YAML"),
     (["--ros-args", "--params-file"], "--params-file needs a value"),
@@ -137,6 +149,17 @@ def test_controller_runs_the_law_given_with_p_after_a_copy_of_the_shipped_file(c
     line = first_line_with(start("controller_node", "--params-file", str(copy),
                                  "-p", "control_law:=object_space"), "controller, law")
     assert line.rstrip().endswith("law object_space")
+
+
+def test_a_node_takes_a_p_scoped_to_its_name_and_refuses_one_scoped_to_another(copy):
+    line = first_line_with(start("sim_node", "--params-file", str(copy), "-p", "coop_sim:true_radius:=0.11",
+                                 "-p", "autostart:=false"), "simulation, true radius")
+    assert "true radius 0.11 m" in line
+    result = subprocess.run([str(VENV_BIN / "sim_node"), "--ros-args", "-p", "coop_controller:kp:=1.0"],
+                            capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert result.returncode == 1
+    assert result.stderr.strip() == ("error: -p coop_controller:kp: names node 'coop_controller', "
+                                     "but this process runs only coop_sim")
 
 
 def test_simulator_takes_the_radius_given_with_p_after_a_copy_of_the_shipped_file(copy):

@@ -58,7 +58,7 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     from rclpy.impl.implementation_singleton import rclpy_implementation as rcl
     from rclpy.utilities import remove_ros_args
 
-    from coop_model.command_line import split_ros_arguments
+    from coop_model.command_line import scoped, split_ros_arguments
     from coop_model.parameters import ParameterError, read_parameter_document
 
     try:
@@ -66,6 +66,10 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     except ParameterError as exc:
         raise BagError(f"bad ROS arguments: {exc}") from None
     names = {_node_name(ros_args, node_name)}
+    foreign = command_line.foreign(sorted(names))
+    if foreign is not None:
+        raise BagError(f"-p {foreign}: names node {scoped(foreign)[0]!r}, but this command runs "
+                       f"only {' or '.join(sorted(names))}")
     for kind, value in command_line.sources:
         if kind == "file":
             try:
@@ -79,10 +83,7 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
                                f"{', '.join(sorted(unknown))} (it has "
                                f"{' and '.join(NODE_PARAMETERS)})")
             continue
-        node, _, name = value[0].rpartition(":")
-        if node and node.strip("/") not in names:
-            raise BagError(f"-p {value[0]}: names node {node!r}, but this command runs only "
-                           f"{' or '.join(sorted(names))}")
+        name = scoped(value[0])[1]
         if name not in NODE_PARAMETERS:
             raise BagError(f"-p {value[0]}: unknown parameter of {node_name}"
                            f"{did_you_mean(name, NODE_PARAMETERS)}: it has "
@@ -98,15 +99,10 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
 
 
 def assigned(ros_args: Sequence[str], node_name: str, name: str) -> Any:
-    """The value the last ``-p`` of ``ros_args`` for the node gives ``name`` (None if
-    none does); ``ros_args`` passed :func:`check_ros_args`."""
+    """The value ``ros_args`` give the node's ``name`` (its ``--params-file`` sections,
+    then the last ``-p`` for it; None if none does); ``ros_args`` passed
+    :func:`check_ros_args`."""
     from coop_model.command_line import split_ros_arguments
 
     _, command_line = split_ros_arguments(["coop_bag", *ros_args])
-    own = _node_name(ros_args, node_name)
-    value = None
-    for kind, (target, item) in ((k, v) for k, v in command_line.sources if k == "param"):
-        node, _, parameter = target.rpartition(":")
-        if parameter == name and node.strip("/") in ("", own):
-            value = item
-    return value
+    return command_line.resolve(_node_name(ros_args, node_name)).get(name, (None, ""))[0]

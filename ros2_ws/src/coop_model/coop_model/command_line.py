@@ -4,22 +4,31 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import yaml
 
 from .parameters import ParameterError, load_yaml, node_sections, read_parameter_document
 
-__all__ = ["CommandLineParameters", "split_ros_arguments"]
+__all__ = ["CommandLineParameters", "split_ros_arguments", "scoped"]
+
+
+def scoped(name: str) -> tuple[str, str]:
+    """The node and the parameter of a ``-p`` name, as rcl reads them:
+    ``coop_sim:duration`` is ``("coop_sim", "duration")``, ``duration`` is
+    ``("", "duration")`` (every node of the process)."""
+    node, _, parameter = name.rpartition(":")
+    return node, parameter
 
 
 @dataclass(frozen=True)
 class CommandLineParameters:
     """The parameter sources of a node's command line: files (``--params-file FILE``)
-    and single values (``-p name:=value``, the value read as YAML, as ROS 2 does).
-    One rule: the files in command-line order (within a file, a node's own section
-    beats ``/**``), then every ``-p`` in order, whatever its place: ``-p x:=1
-    --params-file F`` takes 1 for x even if F sets it."""
+    and single values (``-p name:=value``, or ``-p NODE:name:=value`` for node NODE
+    only; the value read as YAML, as ROS 2 does).  One rule: the files in command-line
+    order (within a file, a node's own section beats ``/**``), then every ``-p`` in
+    order, whatever its place: ``-p x:=1 --params-file F`` takes 1 for x even if F
+    sets it."""
 
     sources: tuple[tuple[str, Any], ...] = ()
 
@@ -29,7 +38,8 @@ class CommandLineParameters:
 
     def resolve(self, node_name: str, namespace: str = "/") -> dict[str, tuple[Any, str]]:
         """The values the command line sets for this node (flattened names), each with
-        where it came from (``parameter file F`` or ``-p``)."""
+        where it came from (``parameter file F`` or ``-p``); a ``-p`` scoped to another
+        node is not among them."""
         sections = node_sections(node_name, namespace)
         values: dict[str, tuple[Any, str]] = {}
         for path in self.files:
@@ -39,9 +49,16 @@ class CommandLineParameters:
                                for name, item in document.get(section, {}).items()})
         for kind, value in self.sources:
             if kind == "param":
-                name, item = value
-                values[name] = (item, "-p")
+                (node, name), item = scoped(value[0]), value[1]
+                if node in ("", node_name):
+                    values[name] = (item, "-p")
         return values
+
+    def foreign(self, node_names: Sequence[str]) -> str | None:
+        """The first ``-p`` (its ``NODE:name``) scoped to a node none of ``node_names``
+        is, or None: rcl would drop it without a word."""
+        return next((value[0] for kind, value in self.sources if kind == "param"
+                     and scoped(value[0])[0] not in ("", *node_names)), None)
 
 
 #: ``--ros-args`` flags that take a value, besides the parameter ones
@@ -91,7 +108,12 @@ def split_ros_arguments(argv: list[str]) -> tuple[list[str], CommandLineParamete
 def _parse_assignment(text: str) -> tuple[str, Any]:
     name, sep, raw = text.partition(":=")
     if not sep or not name or any(c.isspace() for c in name):
-        raise ParameterError(f"-p {text!r}: expected name:=value")
+        raise ParameterError(f"-p {text!r}: expected name:=value or NODE:name:=value")
+    node, parameter = scoped(name)
+    if not parameter or (node and not node.replace("_", "").isalnum()):
+        raise ParameterError(f"-p {text!r}: a node-scoped -p is NODE:name:=value, NODE a "
+                             f"node's name as it runs (letters, digits, '_'; no '/'), e.g. "
+                             f"-p coop_sim:duration:=2.0")
     try:
         value = load_yaml(raw) if raw.strip() else ""
     except yaml.YAMLError:

@@ -25,7 +25,7 @@ from rclpy.node import Node
 
 from coop_model import schema
 from coop_model.choices import did_you_mean
-from coop_model.command_line import CommandLineParameters
+from coop_model.command_line import CommandLineParameters, scoped
 from coop_model.parameters import ParameterError
 
 __all__ = ["descriptor", "declare_parameters", "check_values", "Rejections",
@@ -53,12 +53,29 @@ def register_command_line(context: Any, command_line: CommandLineParameters,
 def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequence[str]) -> None:
     """A ``-p`` on the command line of several nodes in one process applies to each of
     ``sections`` that declares it: one none of them declares is a ParameterError."""
+    _refuse_foreign(command_line, sections)
     known = sorted({p.name for section in sections for p in schema.parameters_of(section)})
     for kind, value in command_line.sources:
-        if kind == "param" and all(schema.unknown_keys(section, [value[0]]) for section in sections):
-            raise ParameterError(f"-p: unknown parameter '{value[0]}': none of the hosted nodes "
-                                 f"({', '.join(sections)}) declares it{did_you_mean(value[0], known)} "
+        if kind != "param":
+            continue
+        node, name = scoped(value[0])
+        if node and schema.unknown_keys(node, [name]):
+            raise ParameterError(f"-p {value[0]}: unknown parameter '{name}' of {node}"
+                                 f"{did_you_mean(name, [p.name for p in schema.parameters_of(node)])} "
                                  f"(docs/parameters.md)")
+        if not node and all(schema.unknown_keys(section, [name]) for section in sections):
+            raise ParameterError(f"-p: unknown parameter '{name}': none of the hosted nodes "
+                                 f"({', '.join(sections)}) declares it{did_you_mean(name, known)} "
+                                 f"(docs/parameters.md)")
+
+
+def _refuse_foreign(command_line: CommandLineParameters, node_names: Sequence[str]) -> None:
+    """A ``-p NODE:name`` for a node this process does not run is a ParameterError (rcl
+    would drop it without a word)."""
+    foreign = command_line.foreign(node_names)
+    if foreign is not None:
+        raise ParameterError(f"-p {foreign}: names node '{scoped(foreign)[0]}', but this "
+                             f"process runs only {' and '.join(node_names)}")
 
 
 def descriptor(parameter: schema.Parameter, section: str) -> ParameterDescriptor:
@@ -132,6 +149,8 @@ def declare_parameters(node: Node, section: str, shared: bool = True) -> dict[st
     files and ``-p``).  Returns the values in force; a bad one is a ParameterError
     naming it."""
     command_line, hosted = _COMMAND_LINES.get(node.context, (None, False))
+    if command_line and not hosted:     # (check_hosted_assignments checks a hosted node's)
+        _refuse_foreign(command_line, [node.get_name()])
     given = command_line.resolve(node.get_name(), node.get_namespace()) if command_line else {}
     if hosted:       # another hosted node's -p (check_hosted_assignments refused the rest)
         given = {name: item for name, item in given.items()
