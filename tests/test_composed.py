@@ -152,8 +152,13 @@ def test_the_runners_recorder_command_attaches_each_value_and_has_its_own_namesp
     (["sim", "controller", "--ros-args", "-p", "coop_controller:duration:=1.0"],
      "-p coop_controller:duration: unknown parameter 'duration' of coop_controller"),
     (["sim", "controller", "--ros-args", "-p", "coop_sim:duration:=-1.0"], "'duration' (-p) must"),
+    (["sim", "controller", "--ros-args", "-r", "coop_sim:__node:=s2", "-p", "s2:duration:=-1.0"],
+     "'duration' (-p) must"),
+    (["sim", "controller", "--ros-args", "-r", "coop_sim:__node:=coop_controller"],
+     "two hosted nodes would run as 'coop_controller'"),
 ], ids=["none", "unknown", "twice", "undeclared_p", "misspelt_p", "unknown_law", "ik_on_clock", "rename_all",
-        "bad_value", "scoped_to_a_node_not_hosted", "scoped_to_a_node_lacking_it", "scoped_bad_value"])
+        "bad_value", "scoped_to_a_node_not_hosted", "scoped_to_a_node_lacking_it", "scoped_bad_value",
+        "scoped_to_a_renamed_node", "renamed_as_another"])
 def test_a_bad_host_command_line_is_one_line_and_status_1(argv, message):
     result = subprocess.run([str(venv_executable("coop_host")), *argv], capture_output=True,
                             text=True, timeout=120, stdin=subprocess.DEVNULL)

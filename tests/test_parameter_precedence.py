@@ -17,7 +17,7 @@ import yaml
 
 from coop_bringup.processes import stop_processes
 from coop_bringup.config import parameter_file as default_parameter_file
-from coop_model.command_line import CommandLineParameters, split_ros_arguments
+from coop_model.command_line import CommandLineParameters, running_names, split_ros_arguments
 from coop_model.parameters import ParameterError, check_parameter_file
 
 VENV_BIN = Path(sys.executable).parent
@@ -84,8 +84,35 @@ def test_a_node_scoped_p_applies_to_that_node_only_as_rcl_reads_it():
     assert command_line.foreign(["coop_sim", "coop_controller"]) is None
 
 
+def test_a_renamed_node_keeps_its_class_section_and_takes_a_p_scoped_to_either_name(tmp_path):
+    """``-r __node:=mine``: the files' ``coop_sim`` section still applies (sections go by
+    the node's class), and ``-p mine:x`` (rcl's match) or ``-p coop_sim:x`` both reach it."""
+    file = tmp_path / "radius.yaml"
+    file.write_text("coop_sim:\n  ros__parameters:\n    true_radius: 0.2\n")
+    _, command_line = split_ros_arguments(["exe", "--ros-args", "--params-file", str(file),
+                                           "-p", "mine:duration:=3.0", "-p", "coop_sim:autostart:=false"])
+    resolved = command_line.resolve("mine", section="coop_sim")
+    assert resolved == {"true_radius": (0.2, f"parameter file {file}"), "duration": (3.0, "-p"),
+                        "autostart": (False, "-p")}
+    assert command_line.foreign(["mine", "coop_sim"]) is None
+
+
+@pytest.mark.parametrize("rules, running", [
+    ([], {"coop_sim": "coop_sim", "coop_controller": "coop_controller"}),
+    (["-r", "__node:=x"], {"coop_sim": "x", "coop_controller": "x"}),
+    (["-r", "coop_sim:__node:=s2"], {"coop_sim": "s2", "coop_controller": "coop_controller"}),
+    (["--remap", "coop_controller:__name:=c2", "-r", "coop_controller:__node:=c3", "-r", "__ns:=/robot"],
+     {"coop_sim": "coop_sim", "coop_controller": "c3"}),
+])
+def test_the_names_nodes_run_under_follow_rcls_node_remaps(rules, running):
+    assert running_names(["--ros-args", *rules], ["coop_sim", "coop_controller"]) == running
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--ros-args", "-p"], "-p needs a value"),
+    (["--ros-args", "-p", ":duration:=1.0"], "a node-scoped -p is NODE:name:=value"),
+    (["--ros-args", "-p", "*:duration:=1.0"], "no wildcard: a -p without NODE: goes to every node"),
+    (["--ros-args", "-p", "robot/coop_sim:duration:=1.0"], "no namespace"),
     (["--ros-args", "-p", "/coop_sim:duration:=1.0"], "no '/'"),
     (["--ros-args", "-p", "coop_sim::=1.0"], "a node-scoped -p is NODE:name:=value"),
     (["--ros-args", "-p", "kd"], "expected name:=value"),
@@ -151,10 +178,15 @@ def test_controller_runs_the_law_given_with_p_after_a_copy_of_the_shipped_file(c
     assert line.rstrip().endswith("law object_space")
 
 
-def test_a_node_takes_a_p_scoped_to_its_name_and_refuses_one_scoped_to_another(copy):
+def test_a_node_takes_a_p_scoped_to_its_name_and_refuses_one_scoped_to_another(tmp_path, copy):
     line = first_line_with(start("sim_node", "--params-file", str(copy), "-p", "coop_sim:true_radius:=0.11",
                                  "-p", "autostart:=false"), "simulation, true radius")
     assert "true radius 0.11 m" in line
+    renamed = tmp_path / "radius.yaml"
+    renamed.write_text("coop_sim:\n  ros__parameters:\n    true_radius: 0.11\n")
+    line = first_line_with(start("sim_node", "-r", "__node:=mine", "--params-file", str(renamed),
+                                 "-p", "mine:autostart:=false"), "simulation, true radius")
+    assert "[mine]" in line and "true radius 0.11 m" in line and "waiting for ~/start" in line
     result = subprocess.run([str(VENV_BIN / "sim_node"), "--ros-args", "-p", "coop_controller:kp:=1.0"],
                             capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
     assert result.returncode == 1

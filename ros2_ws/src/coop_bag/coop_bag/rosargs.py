@@ -42,13 +42,6 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
 NODE_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
-def _node_name(ros_args: Sequence[str], node_name: str) -> str:
-    """The node's name after the last ``-r __node:=NAME`` of ``ros_args``, if any."""
-    renamed = [value.split(":=", 1)[1] for flag, value in zip(ros_args, ros_args[1:])
-               if flag in ("-r", "--remap") and value.startswith(("__node:=", "__name:="))]
-    return renamed[-1] if renamed else node_name
-
-
 def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     """BagError (one line) unless rcl takes every one of ``ros_args``, each ``-p``
     (``-p name:=v`` or ``-p NODE:name:=v``, NODE this node, perhaps renamed with
@@ -58,14 +51,14 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     from rclpy.impl.implementation_singleton import rclpy_implementation as rcl
     from rclpy.utilities import remove_ros_args
 
-    from coop_model.command_line import scoped, split_ros_arguments
+    from coop_model.command_line import running_names, scoped, split_ros_arguments
     from coop_model.parameters import ParameterError, read_parameter_document
 
     try:
         _, command_line = split_ros_arguments(["coop_bag", *ros_args])
     except ParameterError as exc:
         raise BagError(f"bad ROS arguments: {exc}") from None
-    names = {_node_name(ros_args, node_name)}
+    names = {running_names(ros_args, [node_name])[node_name]}     # rcl matches that name only
     foreign = command_line.foreign(sorted(names))
     if foreign is not None:
         raise BagError(f"-p {foreign}: names node {scoped(foreign)[0]!r}, but this command runs "
@@ -102,7 +95,8 @@ def assigned(ros_args: Sequence[str], node_name: str, name: str) -> Any:
     """The value ``ros_args`` give the node's ``name`` (its ``--params-file`` sections,
     then the last ``-p`` for it; None if none does); ``ros_args`` passed
     :func:`check_ros_args`."""
-    from coop_model.command_line import split_ros_arguments
+    from coop_model.command_line import running_names, split_ros_arguments
 
     _, command_line = split_ros_arguments(["coop_bag", *ros_args])
-    return command_line.resolve(_node_name(ros_args, node_name)).get(name, (None, ""))[0]
+    running = running_names(ros_args, [node_name])[node_name]   # as rcl applies them
+    return command_line.resolve(running).get(name, (None, ""))[0]

@@ -26,7 +26,7 @@ from typing import Any, Callable
 from rclpy.node import Node
 
 from coop_model import schema
-from coop_model.command_line import CommandLineParameters
+from coop_model.command_line import CommandLineParameters, running_names
 from coop_model.loop_settings import LoopSettings
 from coop_model.parameters import ParameterError
 
@@ -77,12 +77,12 @@ def _node_names(argv: list[str]) -> list[str]:
     return names
 
 
-def _resolved(command_line: CommandLineParameters, section: str) -> dict[str, Any]:
-    """The values ``section``'s node will start with (schema defaults, files, ``-p``,
-    with ROS's own such as ``use_sim_time`` where given), each checked as the node
-    would check it (ParameterError naming it and its source)."""
+def _resolved(command_line: CommandLineParameters, section: str, name: str) -> dict[str, Any]:
+    """The values ``section``'s node, running as ``name``, will start with (schema
+    defaults, files, ``-p``, with ROS's own such as ``use_sim_time`` where given), each
+    checked as the node would check it (ParameterError naming it and its source)."""
     from coop_ros.parameters import check_values
-    given = command_line.resolve(section)
+    given = command_line.resolve(name, section=section)
     for name, (value, source) in given.items():
         check_values(section, {name: value}, source)
     return {**schema.defaults(section), **{name: value for name, (value, _) in given.items()}}
@@ -97,7 +97,12 @@ def preflight(sections: list[str], command_line: CommandLineParameters, ros_argu
         if flag in ("-r", "--remap") and value.startswith(("__node:=", "__name:=")):
             raise ParameterError(f"-r {value} would give every hosted node that name: prefix it "
                                  f"with the node's, e.g. -r coop_sim:{value}")
-    values = {section: _resolved(command_line, section) for section in sections}
+    running = running_names(ros_arguments, sections)
+    twice = sorted({name for name in running.values() if list(running.values()).count(name) > 1})
+    if twice:
+        raise ParameterError(f"two hosted nodes would run as {twice[0]!r} (the -r __node:= "
+                             f"rules): give each its own name")
+    values = {section: _resolved(command_line, section, running[section]) for section in sections}
     sim, controller, ik = (values.get(s) for s in ("coop_sim", "coop_controller", "coop_ik"))
     if controller is not None:
         from coop_control.laws import law_class

@@ -10,7 +10,7 @@ import yaml
 
 from .parameters import ParameterError, load_yaml, node_sections, read_parameter_document
 
-__all__ = ["CommandLineParameters", "split_ros_arguments", "scoped"]
+__all__ = ["CommandLineParameters", "split_ros_arguments", "scoped", "running_names"]
 
 
 def scoped(name: str) -> tuple[str, str]:
@@ -19,6 +19,23 @@ def scoped(name: str) -> tuple[str, str]:
     ``("", "duration")`` (every node of the process)."""
     node, _, parameter = name.rpartition(":")
     return node, parameter
+
+
+def running_names(ros_arguments: Sequence[str], names: Sequence[str]) -> dict[str, str]:
+    """The name each node of ``names`` runs under, after the ``-r [NODE:]__node:=NEW``
+    rules of ``ros_arguments`` (the last that applies; ``NODE:`` limits a rule to the
+    node of that original name), as rcl renames it."""
+    running = {name: name for name in names}
+    for flag, rule in zip(ros_arguments, ros_arguments[1:]):
+        if flag not in ("-r", "--remap"):
+            continue
+        target, sep, new = rule.partition(":=")
+        node, _, what = target.rpartition(":")
+        if sep and what in ("__node", "__name"):
+            for name in names:
+                if node in ("", name):
+                    running[name] = new
+    return running
 
 
 @dataclass(frozen=True)
@@ -36,21 +53,24 @@ class CommandLineParameters:
     def files(self) -> list[Path]:
         return [value for kind, value in self.sources if kind == "file"]
 
-    def resolve(self, node_name: str, namespace: str = "/") -> dict[str, tuple[Any, str]]:
+    def resolve(self, node_name: str, namespace: str = "/",
+                section: str | None = None) -> dict[str, tuple[Any, str]]:
         """The values the command line sets for this node (flattened names), each with
-        where it came from (``parameter file F`` or ``-p``); a ``-p`` scoped to another
-        node is not among them."""
-        sections = node_sections(node_name, namespace)
+        where it came from (``parameter file F`` or ``-p``).  ``section``: the node's
+        schema section (its class's name, ``coop_sim``) when ``node_name`` is another
+        (``-r __node:=``): the files' sections are found by it, and a ``-p`` may be
+        scoped to either name; one scoped to another node is not among them."""
+        section = section or node_name
         values: dict[str, tuple[Any, str]] = {}
         for path in self.files:
             document = read_parameter_document(path)
-            for section in sections:
+            for part in node_sections(section, namespace):
                 values.update({name: (item, f"parameter file {path}")
-                               for name, item in document.get(section, {}).items()})
+                               for name, item in document.get(part, {}).items()})
         for kind, value in self.sources:
             if kind == "param":
                 (node, name), item = scoped(value[0]), value[1]
-                if node in ("", node_name):
+                if node in ("", node_name, section):
                     values[name] = (item, "-p")
         return values
 
@@ -110,9 +130,10 @@ def _parse_assignment(text: str) -> tuple[str, Any]:
     if not sep or not name or any(c.isspace() for c in name):
         raise ParameterError(f"-p {text!r}: expected name:=value or NODE:name:=value")
     node, parameter = scoped(name)
-    if not parameter or (node and not node.replace("_", "").isalnum()):
+    if not parameter or (":" in name and not node.replace("_", "").isalnum()):
         raise ParameterError(f"-p {text!r}: a node-scoped -p is NODE:name:=value, NODE a "
-                             f"node's name as it runs (letters, digits, '_'; no '/'), e.g. "
+                             f"node's name (letters, digits, '_'; no namespace, no '/', no "
+                             f"wildcard: a -p without NODE: goes to every node), e.g. "
                              f"-p coop_sim:duration:=2.0")
     try:
         value = load_yaml(raw) if raw.strip() else ""

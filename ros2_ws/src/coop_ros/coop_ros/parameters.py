@@ -50,15 +50,21 @@ def register_command_line(context: Any, command_line: CommandLineParameters,
     _COMMAND_LINES[context] = (command_line, hosted)
 
 
-def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequence[str]) -> None:
+def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequence[str],
+                             running: Mapping[str, str]) -> None:
     """A ``-p`` on the command line of several nodes in one process applies to each of
-    ``sections`` that declares it: one none of them declares is a ParameterError."""
-    _refuse_foreign(command_line, sections)
+    ``sections`` that declares it: one none of them declares is a ParameterError; a
+    ``-p NODE:name`` names one of them by its section or by the name it runs under
+    (``running``: section -> name) and must be one of its parameters."""
+    section_of = {**{name: section for section, name in running.items()},
+                  **{section: section for section in sections}}
+    _refuse_foreign(command_line, list(dict.fromkeys([*sections, *running.values()])))
     known = sorted({p.name for section in sections for p in schema.parameters_of(section)})
     for kind, value in command_line.sources:
         if kind != "param":
             continue
         node, name = scoped(value[0])
+        node = section_of.get(node, node)
         if node and schema.unknown_keys(node, [name]):
             raise ParameterError(f"-p {value[0]}: unknown parameter '{name}' of {node}"
                                  f"{did_you_mean(name, [p.name for p in schema.parameters_of(node)])} "
@@ -150,8 +156,9 @@ def declare_parameters(node: Node, section: str, shared: bool = True) -> dict[st
     naming it."""
     command_line, hosted = _COMMAND_LINES.get(node.context, (None, False))
     if command_line and not hosted:     # (check_hosted_assignments checks a hosted node's)
-        _refuse_foreign(command_line, [node.get_name()])
-    given = command_line.resolve(node.get_name(), node.get_namespace()) if command_line else {}
+        _refuse_foreign(command_line, list(dict.fromkeys([node.get_name(), section])))
+    given = (command_line.resolve(node.get_name(), node.get_namespace(), section)
+             if command_line else {})
     if hosted:       # another hosted node's -p (check_hosted_assignments refused the rest)
         given = {name: item for name, item in given.items()
                  if item[1] != "-p" or not schema.unknown_keys(section, [name])}

@@ -25,7 +25,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from coop_model.command_line import CommandLineParameters, split_ros_arguments
+from coop_model.command_line import CommandLineParameters, running_names, split_ros_arguments
 from coop_model.loop_settings import LoopSettings, describe_thread
 from coop_model.parameters import ParameterError, check_parameter_file
 
@@ -143,7 +143,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         for path in command_line.files:
             check_parameter_file(path)
         if hosted:
-            check_hosted_assignments(command_line, hosted)
+            check_hosted_assignments(command_line, hosted, running_names(rcl_args, hosted))
         if preflight is not None:
             preflight(command_line, rcl_args)
     except ParameterError as exc:
