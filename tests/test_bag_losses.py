@@ -38,24 +38,28 @@ def clock(ns: int) -> bytes:
 
 
 def run(counter: LossCounter, stamps: list[int], dropped: set[int], every: int = 100,
-        first: int = 0) -> None:
+        first: int = 0, heard_until: int | None = None) -> None:
     """A simulator run: state k at stamps[k], its diagnostics every ``every`` steps and
-    at the end; the recorder sees the states from ``first`` on, but ``dropped``."""
+    at the end (``finished``); the recorder sees the states from ``first`` on, but
+    ``dropped``, and nothing after state ``heard_until`` (if given)."""
     last = len(stamps) - 1
     for k, stamp in enumerate(stamps):
+        if heard_until is not None and k > heard_until:
+            break
         if k >= first and k not in dropped:
             counter.message("/joint_states", state(stamp))
             counter.message("/object/pose", pose(stamp))
             counter.message("/clock", clock(k * PERIOD))
         if k % every == 0 or k == last:
-            counter.checkpoint(stamp, k)
+            counter.checkpoint(stamp, k, finished=k == last)
 
 
 def test_a_lock_step_recording_that_missed_nothing_says_so():
     counter = LossCounter(PERIOD)
     run(counter, [k * PERIOD for k in range(2001)], set())
     report = counter.report()
-    assert report["/joint_states"] == {"grid_gaps": 0, "expected": 2001, "received": 2001, "missed": 0}
+    assert report["/joint_states"] == {"grid_gaps": 0, "expected": 2001, "received": 2001, "missed": 0,
+                                       "run_end_seen": 1, "checked_until_ns": 2000 * PERIOD}
     assert report["/clock"] == {"grid_gaps": 0}
     assert counter.total() == 0
     assert describe(report) == "nothing missed (3 topics checked)"
@@ -84,6 +88,19 @@ def test_real_time_stamps_are_off_the_grid_and_counted_against_the_simulator():
     assert "grid_gaps" not in report["/joint_states"]            # wall-clock stamps
     assert report["/joint_states"]["missed"] == 37
     assert report["/clock"]["grid_gaps"] == 37                   # /clock is simulated time
+
+
+def test_a_recorder_that_stopped_hearing_the_simulator_says_its_tail_went_uncounted():
+    """Frozen or stopped at state 716 of 2000: nothing after its last checkpoint can be
+    counted, and the line says so rather than "nothing missed" alone."""
+    counter = LossCounter(PERIOD)
+    run(counter, [k * PERIOD for k in range(2001)], set(), heard_until=716)
+    entry = counter.report()["/joint_states"]
+    assert entry["expected"] == entry["received"] == 701 and entry["run_end_seen"] == 0
+    assert entry["checked_until_ns"] == 700 * PERIOD
+    assert describe(counter.report()) == (
+        "nothing missed (3 topics checked); the run's end was not recorded (the simulator's "
+        "last diagnostics in the bag are at t = 0.700 s): what came after is not counted")
 
 
 def test_a_recorder_that_joined_late_counts_from_its_first_state():

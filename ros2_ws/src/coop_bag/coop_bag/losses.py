@@ -15,6 +15,12 @@ feeds it every message it writes).
   from the first checkpoint at or after its first message (the simulator starts an
   optional topic only once it sees a subscriber); a count that goes back (a new
   simulator run) closes one segment and opens the next.
+- **The run's end.** What came after the last checkpoint recorded cannot be counted:
+  a recorder that stopped hearing the simulator (frozen, overloaded, stopped early)
+  would otherwise report its lost tail as nothing missed.  Each simulator-counted
+  topic's entry says whether the last checkpoint was the run's end (the simulator's
+  diagnostics say ``finished: true``): ``run_end_seen`` 1 or 0, with that
+  checkpoint's stamp ``checked_until_ns``; :func:`describe` says so when it was not.
 - **Middleware.** Message-lost events of the subscriptions (:meth:`LossCounter.dds_lost`);
   they also count what was published before the recorder joined, so a topic with
   either exact count above is judged by it.
@@ -53,6 +59,7 @@ class _Segment:
     """One simulator run's checkpoints and each topic's stamps in it."""
     checkpoints: list[tuple[int, int]] = field(default_factory=list)    # (stamp ns, steps)
     stamps: dict[str, array] = field(default_factory=dict)          # 8 bytes a message
+    finished: bool = False          # the last checkpoint is the run's end
 
     def missed(self) -> dict[str, tuple[int, int]]:
         """(expected, received) per topic: the states from its first checkpoint's to
@@ -99,8 +106,9 @@ class LossCounter:
         if topic in SIMULATOR_TOPICS:
             self._segments[-1].stamps.setdefault(topic, array("q")).append(stamp)
 
-    def checkpoint(self, stamp_ns: int, steps: int) -> None:
-        """The simulator's diagnostics: ``steps`` steps taken at state stamp ``stamp_ns``."""
+    def checkpoint(self, stamp_ns: int, steps: int, finished: bool = False) -> None:
+        """The simulator's diagnostics: ``steps`` steps taken at state stamp ``stamp_ns``;
+        ``finished``: the run ended there."""
         checkpoints = self._segments[-1].checkpoints
         if checkpoints and (steps < checkpoints[-1][1] or stamp_ns < checkpoints[-1][0]):
             old, new = self._segments[-1], _Segment()      # a new run
@@ -114,6 +122,7 @@ class LossCounter:
             self._segments.append(new)
             checkpoints = new.checkpoints
         checkpoints.append((int(stamp_ns), int(steps)))
+        self._segments[-1].finished = bool(finished)
 
     def dds_lost(self, topic: str, count: int) -> None:
         """``count`` more messages of ``topic`` reported lost by the middleware."""
@@ -133,6 +142,8 @@ class LossCounter:
                 entry["expected"] = entry.get("expected", 0) + expected
                 entry["received"] = entry.get("received", 0) + received
                 entry["missed"] = entry["expected"] - entry["received"]
+                entry["run_end_seen"] = int(segment.finished)          # the newest run's
+                entry["checked_until_ns"] = segment.checkpoints[-1][0]
         for topic, count in self._dds.items():
             result.setdefault(topic, {})["dds_lost"] = count
         return dict(sorted(result.items()))
@@ -152,10 +163,17 @@ def missed_count(entry: dict[str, int]) -> int:
 
 
 def describe(report: dict[str, dict[str, int]]) -> str:
-    """One line: ``nothing missed (...)`` or the topics that missed messages."""
+    """One line: ``nothing missed (...)`` or the topics that missed messages, and
+    whether what came after the last simulator checkpoint recorded went uncounted."""
     lost = {topic: missed_count(entry) for topic, entry in report.items() if missed_count(entry)}
     checked = sorted(t for t, e in report.items() if "missed" in e or "grid_gaps" in e)
     if not lost:
-        return f"nothing missed ({len(checked)} topics checked)" if checked else \
+        line = f"nothing missed ({len(checked)} topics checked)" if checked else \
             "nothing checked (no per-step topic and no simulator diagnostics recorded)"
-    return "missed " + ", ".join(f"{topic} {count}" for topic, count in sorted(lost.items()))
+    else:
+        line = "missed " + ", ".join(f"{topic} {count}" for topic, count in sorted(lost.items()))
+    unseen = [e["checked_until_ns"] for e in report.values() if e.get("run_end_seen") == 0]
+    if unseen:
+        line += (f"; the run's end was not recorded (the simulator's last diagnostics in the bag "
+                 f"are at t = {max(unseen) * 1e-9:.3f} s): what came after is not counted")
+    return line

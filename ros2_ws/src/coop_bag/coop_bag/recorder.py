@@ -322,19 +322,21 @@ class Recorder(Node):
         self._bag.write(blob, np.column_stack([rows[:, :3], log, rows[:, 3]]), checkpoints)
 
     @staticmethod
-    def _checkpoint(data: bytes) -> tuple[int, int] | None:
-        """The simulator's (stamp ns, step count) from its diagnostics
-        (:mod:`coop_bag.losses`), if ``data`` carries them."""
+    def _checkpoint(data: bytes) -> tuple[int, int, bool] | None:
+        """The simulator's (stamp ns, step count, whether the run ended) from its
+        diagnostics (:mod:`coop_bag.losses`), if ``data`` carries them."""
         try:
             message = deserialize_message(data, DiagnosticArray)
         except Exception:  # noqa: BLE001 - a malformed message is recorded, not checked
             return None
         for status in message.status:
             if status.name == SIMULATOR_STATUS:
-                steps = next((kv.value for kv in status.values if kv.key == "steps"), None)
+                values = {kv.key: kv.value for kv in status.values}
+                steps = values.get("steps")
                 if steps is not None and steps.isdigit():
                     stamp = message.header.stamp
-                    return stamp.sec * 1_000_000_000 + stamp.nanosec, int(steps)
+                    return (stamp.sec * 1_000_000_000 + stamp.nanosec, int(steps),
+                            values.get("finished") == "true")
         return None
 
     def _publish_diagnostics(self) -> None:

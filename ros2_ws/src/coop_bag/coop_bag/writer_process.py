@@ -211,10 +211,10 @@ class WriterProcess:
         with self._lock:
             self._lost[topic] = self._lost.get(topic, 0) + int(count)
 
-    def write(self, blob: bytes, table: np.ndarray, checkpoints: dict[int, tuple[int, int]]) -> None:
+    def write(self, blob: bytes, table: np.ndarray, checkpoints: dict[int, tuple[int, int, bool]]) -> None:
         """Messages in the bag's order: row i of ``table`` (topic id, offset into
         ``blob``, length, log time, publish time) is message i; ``checkpoints``: after
-        message i, the simulator's (stamp ns, steps)."""
+        message i, the simulator's (stamp ns, steps, whether the run ended there)."""
         with self._lock:
             lost, self._lost = self._lost, {}
             self._put(("batch", blob, table, checkpoints, lost))
