@@ -7,6 +7,8 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
+
 import rclpy
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
@@ -51,9 +53,10 @@ def test_sigint_during_recording_leaves_a_complete_bag(context, tmp_path):
     assert (out / "metadata.yaml").exists()
 
 
-def test_sigterm_during_recording_leaves_a_complete_bag(context, tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["sigterm", "sighup_terminal_closed"])
+def test_sigterm_or_the_terminal_closing_during_recording_leaves_a_complete_bag(context, tmp_path, signum):
     out = tmp_path / "terminated"
-    rc, err = _finish(_record_and_publish(context, out), signal.SIGTERM)
+    rc, err = _finish(_record_and_publish(context, out), signum)
     assert rc == 0, err
     counts, *_ = rosbags_read(out)
     assert counts[TOPIC] == COUNT

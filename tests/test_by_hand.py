@@ -153,7 +153,8 @@ def test_the_simulator_refuses_to_run_on_the_clock_it_publishes():
     assert len(lines) == 1 and "'use_sim_time' must be false on the simulator" in lines[0], result.stderr
 
 
-def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGHUP], ids=["ctrl_c", "terminal_closed"])
+def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path, signum):
     processes = {"ik": start("ik", COMMANDS["ik"], tmp_path),
                  "controller": start("controller", COMMANDS["controller"], tmp_path),
                  "sim": start("sim", ["sim_node", "--ros-args", "-p", "duration:=60.0"], tmp_path)}
@@ -164,7 +165,7 @@ def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path):
             assert processes["sim"].poll() is None, log.read_text(errors="replace")[-2000:]
             time.sleep(0.1)
         time.sleep(0.5)
-        processes["sim"].send_signal(signal.SIGINT)
+        processes["sim"].send_signal(signum)
         assert processes["sim"].wait(timeout=60) == 0
     finally:
         stop_processes(processes.values())

@@ -21,7 +21,7 @@ missing, truncated or foreign file, an existing output, an unwritable place, a f
 disk), reported in one line naming the cause, without a traceback and before
 anything is created or started; 2 from ``analyze`` when a run failed its verdict
 (after everything was written), and from ``play --lock-step`` when a state went
-unanswered (the line names it).  SIGINT/SIGTERM end record and play cleanly (the bag
+unanswered (the line names it).  SIGINT, SIGTERM and SIGHUP end record and play cleanly (the bag
 is finished) with status 0.
 """
 from __future__ import annotations
@@ -34,6 +34,7 @@ import threading
 import time
 from typing import Callable, NoReturn, Sequence
 
+from coop_model.signals import STOP_SIGNALS
 from coop_model.stdout import reader_may_leave
 from coop_model.verdict import add_threshold_arguments, thresholds_from_arguments
 
@@ -192,8 +193,8 @@ def _install_stop_handlers() -> threading.Event:
     def handler(signum: int, _frame: object) -> None:
         stop.set()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, handler)
     return stop
 
 

@@ -15,7 +15,7 @@ what was missed.
   the child to have created the bag.
 - **Parent death.** The child dies with the process that started it
   (PR_SET_PDEATHSIG), and leaves the bag as a crash does (``coop_bag recover``); it
-  ignores SIGINT and SIGTERM, which a terminal or a runner send to the whole process
+  ignores SIGINT, SIGTERM and SIGHUP, which a terminal or a runner send to the whole process
   group: the recorder decides when the bag is finished (:meth:`WriterProcess.close`).
 - **Back pressure.** The pipe holds :data:`PIPE_BYTES`; a child that falls behind
   blocks the recorder's next hand-over instead of losing messages.
@@ -38,6 +38,8 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+from coop_model.signals import STOP_SIGNALS
 
 from .errors import BagError
 
@@ -371,8 +373,8 @@ def main() -> int:
         pass
     if os.getppid() != parent:          # the parent died before the line above
         return 1
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
     try:
         return _serve()
     except BrokenPipeError:

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from coop_model.choices import check_names, check_unique
+from coop_model.signals import STOP_SIGNALS
 from coop_model.parameters import ParameterError
 
 from .runs import STOP
@@ -162,7 +163,7 @@ class _Plan:
 
 @contextmanager
 def _interruptible() -> Iterator[None]:
-    """SIGINT and SIGTERM raise KeyboardInterrupt at once while the table is computed
+    """SIGINT, SIGTERM and SIGHUP raise KeyboardInterrupt at once while the table is computed
     (nothing is half written: the JSON file is written whole at the end); one that came
     before (:data:`~coop_bringup.runs.STOP`), or that a compiled kernel swallowed (the
     row then failed with a SystemError), raises it at the end."""
@@ -172,7 +173,7 @@ def _interruptible() -> Iterator[None]:
 
     if STOP.is_set():
         raise KeyboardInterrupt
-    previous = {signum: signal.signal(signum, interrupt) for signum in (signal.SIGINT, signal.SIGTERM)}
+    previous = {signum: signal.signal(signum, interrupt) for signum in STOP_SIGNALS}
     try:
         yield
     finally:

@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from coop_model.signals import STOP_SIGNALS
+
 from .processes import stop_processes
 from .run_options import RunOptions, reference_start_ns, run_verdict
 
@@ -29,18 +31,18 @@ class RunInterrupted(KeyboardInterrupt):
     """A run that stopped on Ctrl-C and said where (its time, its bag)."""
 
 
-#: set by SIGINT / SIGTERM (:func:`stop_on_signals`): the run stops between two callbacks
+#: set by SIGINT, SIGTERM or SIGHUP (:func:`stop_on_signals`): the run stops between two callbacks
 STOP = threading.Event()
 
 
 def stop_on_signals() -> Callable[[], None]:
-    """SIGINT and SIGTERM end a run cleanly: they set :data:`STOP`, the run loops raise
+    """SIGINT, SIGTERM and SIGHUP end a run cleanly: they set :data:`STOP`, the run loops raise
     KeyboardInterrupt outside any callback, and their ``finally`` close the recording
     and stop the node processes (a signal raised inside an rclpy callback would kill
     it with a traceback and leave both behind).  Returns what restores the handlers."""
     STOP.clear()
     previous = {signum: signal.signal(signum, lambda *_: STOP.set())
-                for signum in (signal.SIGINT, signal.SIGTERM)}
+                for signum in STOP_SIGNALS}
     return lambda: [signal.signal(signum, handler) for signum, handler in previous.items()]
 
 

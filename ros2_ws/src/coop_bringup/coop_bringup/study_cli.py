@@ -8,6 +8,7 @@ import signal
 import sys
 from typing import NoReturn, Sequence
 
+from coop_model.signals import STOP_SIGNALS
 from coop_model.stdout import reader_may_leave
 
 from .study import (MARKER, MAX_CASES, MAX_DURATION, MAX_JOBS, SAMPLERS, StudyError,
@@ -140,7 +141,7 @@ def main_study(argv: Sequence[str] | None = None) -> int:
     """The ``coop_study`` command; returns the exit status: 0 done (whatever the
     cases' status, and also when the output's reader closed it early), 1 bad input (one line on stderr, nothing written), 130
     interrupted (finished cases kept)."""
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous = {signum: signal.signal(signum, _raise_interrupt) for signum in STOP_SIGNALS[1:]}
     try:
         args = _parser().parse_args(argv)
         result = run_study(_options(args), args.out, force=args.force,
@@ -157,7 +158,8 @@ def main_study(argv: Sequence[str] | None = None) -> int:
               "stays)", file=sys.stderr)
         return 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     with reader_may_leave():    # ``coop_study | head``: all is written already
         _report(result)
     return 0

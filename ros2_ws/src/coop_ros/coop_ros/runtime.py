@@ -25,6 +25,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from coop_model.signals import STOP_SIGNALS
 from coop_model.command_line import CommandLineParameters, running_names, split_ros_arguments
 from coop_model.loop_settings import LoopSettings, describe_thread
 from coop_model.parameters import ParameterError, check_parameter_file
@@ -122,7 +123,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
               hosted: Sequence[str] = (),
               preflight: Callable[[CommandLineParameters, list[str]], None] | None = None) -> int:
     """Create the nodes, spin them on one events executor in this thread until
-    SIGINT/SIGTERM, shut down cleanly.
+    SIGINT, SIGTERM or SIGHUP, shut down cleanly.
 
     The command line's ``--params-file`` files are checked first (readable, YAML, no
     unknown section or key) and its parameters resolved (files, then -p)
@@ -167,7 +168,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         return 1
     register_command_line(rclpy.get_default_context(), command_line, hosted=bool(hosted))
     stopping = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
+    for signum in STOP_SIGNALS:
         signal.signal(signum, lambda *_: stopping.set())
     nodes: list[Node] = []
     executor = None
