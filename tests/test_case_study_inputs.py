@@ -214,3 +214,27 @@ def test_record_onto_a_nearly_full_disk_is_one_line_before_any_node(tmp_path, mo
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--record: cannot record to" in err[0] and "no space" in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("law_in_file, given, runs", [
+    ("joint_space", None, "joint_space"),          # no --law: the file's law
+    ("joint_space", "object_space", "object_space"),   # --law beats the file
+    (None, None, "object_space"),                  # neither: the default
+])
+def test_the_law_is_the_options_then_the_files_then_object_space(tmp_path, law_in_file, given, runs):
+    from coop_bringup.run_options import RunOptions
+    file = tmp_path / "law.yaml"
+    file.write_text("coop_controller:\n  ros__parameters:\n"
+                    + (f"    control_law: {law_in_file}\n" if law_in_file else "    soft_start_time: 0.1\n"))
+    assert RunOptions(given, 0.5, None, file, None, None, None).law == runs
+
+
+def test_a_law_no_controller_knows_in_a_params_file_is_refused_as_the_controller_would(tmp_path, capsys):
+    file = tmp_path / "law.yaml"
+    file.write_text("coop_controller:\n  ros__parameters:\n    control_law: objct_space\n")
+    assert main(["run", "--params", str(file), "--law", "joint_space"]) == 1
+    line = capsys.readouterr().err.strip()
+    assert line == (f"case_study: error: parameter file {file}: control_law: unknown control law "
+                    f"'objct_space' (did you mean 'object_space'?); known laws: joint_space, "
+                    f"object_space, object_space_force (a law of your own: install its package; "
+                    f"README, 'Tutorial: add a law')")

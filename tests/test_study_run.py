@@ -226,7 +226,9 @@ def _refused(capsys, argv, out):
 
 @pytest.mark.parametrize("argv, cause", [
     (["--laws", "joint_spac"], "unknown control law 'joint_spac' (did you mean 'joint_space'?)"),
-    (["--laws", ","], "--laws: no laws given; known laws: "),
+    (["--laws", ","], "--laws: an empty name in ','"),
+    (["--laws", ""], "--laws: no laws given; known laws: "),
+    (["--laws", "joint_space", "joint_space"], "--laws: 'joint_space' is listed twice"),
     (["--laws", "joint_space,joint_space"], "--laws: 'joint_space' is listed twice"),
     (["--cases", "0"], "--cases: 0 is out of range: the number of cases must be an integer in "
                        "1..1000000"),

@@ -61,7 +61,9 @@ def test_unknown_scaled_gain_is_refused_by_the_python_api_too(tmp_path):
 @pytest.mark.parametrize("argv, cause", [
     (["--laws", "joint_spac"], "unknown control law 'joint_spac' (did you mean 'joint_space'?)"),
     (["--laws", ""], "--laws: no laws given; known laws: "),
-    (["--scaled-gains", ","], "--scaled-gains: no gains given"),
+    (["--scaled-gains", ","], "--scaled-gains: an empty name in ','"),
+    (["--scaled-gains", ""], "--scaled-gains: no gains given"),
+    (["--laws", "joint_space,,object_space"], "--laws: an empty name in 'joint_space,,object_space'"),
     (["--scaled-gains", "kp,kp"], "--scaled-gains: 'kp' is listed twice"),
     (["--gain-scales", "0"], "--gain-scales: 0.0 is out of range: gain scales must be finite "
                              "and in (0, 1e+12]"),

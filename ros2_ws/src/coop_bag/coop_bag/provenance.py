@@ -95,7 +95,7 @@ def _check_values(sections: Mapping[str, Mapping[str, Any]], source: str) -> Non
     """Every value of a parameter file to record as its nodes would check it at start
     (type, range, choices; the controller's law among the known ones): BagError naming
     the first bad one."""
-    from coop_control.laws import available_laws
+    from coop_control.laws import UnknownLawError, law_class
     from coop_model import schema
     from coop_ros.parameters import check_values
 
@@ -107,12 +107,13 @@ def _check_values(sections: Mapping[str, Mapping[str, Any]], source: str) -> Non
                     check_values(node, values, source)
     except ParameterError as exc:
         raise BagError(str(exc)) from None
-    laws = available_laws()
     for section in node_sections(CONTROLLER_NODE):
         law = sections.get(section, {}).get("control_law")
-        if law is not None and law not in laws:
-            raise BagError(f"parameter 'control_law' ({source}): unknown law {law!r}; known: "
-                           f"{', '.join(sorted(laws))}")
+        if law is not None:
+            try:
+                law_class(law, f"parameter 'control_law' ({source})")
+            except UnknownLawError as exc:
+                raise BagError(str(exc)) from None
 
 
 def read_parameters_file(path: str | Path) -> str:

@@ -29,11 +29,12 @@ import sys
 from pathlib import Path
 
 from coop_bag import outputs
+from coop_model.choices import name_list
 from coop_model.parameters import ParameterError
 from coop_model.stdout import reader_may_leave
 from coop_model.verdict import Verdict, add_threshold_arguments, thresholds_from_arguments
 
-from .run_options import MODES, RunOptions
+from .run_options import DEFAULT_LAW, MODES, RunOptions
 from .runs import RunInterrupted, run_in_process, run_in_processes, stop_on_signals
 
 __all__ = ["main", "RunOptions", "run_in_process", "run_in_processes"]
@@ -62,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="case_study", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the case study for one law (or a switch)")
-    run.add_argument("--law", default="object_space", help=LAWS_HELP)
+    run.add_argument("--law", help=f"{LAWS_HELP} (default: the control_law of the last --params "
+                                    f"file that sets one, else {DEFAULT_LAW})")
     run.add_argument("--switch-at", type=float, help="simulated time of a law switch [s]")
     run.add_argument("--switch-to", help="law to switch to at --switch-at")
     run.add_argument("--record", type=_directory, help="record every topic into this new bag directory")
@@ -106,14 +108,13 @@ def _plan_all(args: argparse.Namespace) -> list[tuple[RunOptions, Path]]:
     """Validate everything ``all`` will do before anything is written: the laws (known,
     distinct, plain names), the options and the parameter file once per law, and the
     outputs (nothing replaced without --force, and only our own)."""
-    if not args.laws:
-        raise ParameterError("--laws needs at least one law")
-    if len(set(args.laws)) != len(args.laws):
-        raise ParameterError(f"--laws names a law twice: {' '.join(args.laws)}")
+    from coop_control.laws import check_law_names
+    laws = name_list("--laws", args.laws, ParameterError)
+    check_law_names("--laws", laws, ParameterError)
     out: Path = args.bags
     thresholds = thresholds_from_arguments(args)
     plans = []
-    for law in args.laws:
+    for law in laws:
         final = outputs.child_path(out, law, "law")
         options = RunOptions(law, args.duration, args.true_radius, args.params, None, None, final,
                              thresholds, args.mode, args.processes)

@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from coop_model.choices import check_names, check_unique
+from coop_model.choices import check_names, check_unique, name_list
 from coop_model.signals import STOP_SIGNALS
 from coop_model.parameters import ParameterError
 
@@ -114,7 +114,8 @@ class _Plan:
         from .modes import DEFAULT_GAIN_SCALES, DEFAULT_SCALED_GAINS, DEFAULT_TOLERANCE
         from .run_options import RunOptions
         from .sweep import MAX_GAIN_SCALE, SCALABLE_GAINS
-        self.laws = list(args.laws) if args.laws is not None else list(available_laws())
+        self.laws = (list(name_list("--laws", args.laws, ParameterError)) if args.laws is not None
+                     else list(available_laws()))
         check_law_names("--laws", self.laws, ParameterError)
         self.gain_scales = [float(s) for s in (args.gain_scales or DEFAULT_GAIN_SCALES)]
         for scale in self.gain_scales:
@@ -122,7 +123,8 @@ class _Plan:
                 raise ParameterError(f"--gain-scales: {scale!r} is out of range: a gain scale must be "
                                      f"finite and in (0, {MAX_GAIN_SCALE:g}]")
         check_unique("--gain-scales", self.gain_scales, ParameterError)
-        self.scaled_gains = list(args.scaled_gains or DEFAULT_SCALED_GAINS)
+        self.scaled_gains = list(name_list("--scaled-gains", args.scaled_gains, ParameterError)
+                                 if args.scaled_gains is not None else DEFAULT_SCALED_GAINS)
         check_names("--scaled-gains", "gain", "gains", self.scaled_gains, SCALABLE_GAINS, ParameterError)
         tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
         if not (math.isfinite(tolerance) and 0.0 < tolerance <= _MAX_TOLERANCE):

@@ -21,6 +21,8 @@ __all__ = ["NODES", "MODES", "REAL_TIME_LEAD", "REAL_TIME_LEAD_PER_PLAN_S", "Run
 NODES = ("coop_sim", "coop_ik", "coop_controller")
 #: how the graph runs: the simulator owns time, or steps on a 1 kHz wall-clock timer
 MODES = ("lock_step", "real_time")
+#: the law of a run that names none (no --law, no control_law in its files)
+DEFAULT_LAW = "object_space"
 #: real time: the IK's motion starts this long [s] after its plan is out (in this
 #: process, one process per node: the IK's process is started once the others are up),
 #: and the runner starts the simulator then, so that the motion starts with the run
@@ -39,9 +41,10 @@ def _finite(value: float, option: str, low: float, high: float, *, strict_low: b
 
 class RunOptions:
     """What to run: validated command-line options (nothing is started or written
-    here; a bad option or parameter file is a ParameterError naming it)."""
+    here; a bad option or parameter file is a ParameterError naming it).  ``law``
+    None: the ``control_law`` of the last file that sets one, else :data:`DEFAULT_LAW`."""
 
-    def __init__(self, law: str, duration: float, true_radius: float | None,
+    def __init__(self, law: str | None, duration: float, true_radius: float | None,
                  params: Path | Sequence[Path] | None,
                  switch_at: float | None, switch_to: str | None, record: Path | None,
                  thresholds: VerdictThresholds = VerdictThresholds(), mode: str = "lock_step",
@@ -58,8 +61,6 @@ class RunOptions:
             raise ParameterError("--switch-at and --switch-to go together")
         if switch_at is not None:
             from coop_bag.analysis import STEADY_WINDOW
-            if switch_to == law:
-                raise ParameterError(f"--switch-to {switch_to}: that law is already running")
             if duration < 2 * STEADY_WINDOW:
                 raise ParameterError(f"a switch needs --duration of at least {2 * STEADY_WINDOW:g} s "
                                      f"(a {STEADY_WINDOW:g} s steady window for each law)")
@@ -78,7 +79,12 @@ class RunOptions:
             for node in NODES:
                 values = load_parameter_file(path, node)
                 check_values(node, values, f"parameter file {path}")
+                if "control_law" in values:    # as the controller would refuse it
+                    law_class(values["control_law"], f"parameter file {path}: control_law")
                 user[node].update(values)
+        law = law if law is not None else user["coop_controller"].get("control_law", DEFAULT_LAW)
+        if switch_to == law:
+            raise ParameterError(f"--switch-to {switch_to}: that law is already running")
         #: the user's file's values per node (empty without --params), and in force
         self.file_values = user
         #: the user's coop_foxglove section: the bridge of ``case_study run --foxglove``

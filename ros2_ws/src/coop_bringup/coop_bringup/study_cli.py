@@ -8,6 +8,7 @@ import signal
 import sys
 from typing import NoReturn, Sequence
 
+from coop_model.choices import name_list
 from coop_model.signals import STOP_SIGNALS
 from coop_model.stdout import reader_may_leave
 
@@ -41,10 +42,6 @@ def _limit(text: str) -> tuple[str, float]:
     return name, number
 
 
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(name.strip() for name in text.split(",") if name.strip())
-
-
 def _parser() -> argparse.ArgumentParser:
     limits = ", ".join(f"{k}={v:g} {METRICS[k].unit}" for k, v in DEFAULT_LIMITS.items())
     parser = _Parser(
@@ -74,8 +71,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="scrambled Sobol' points or a Latin hypercube (default %(default)s)")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the design and of the noise (default %(default)s)")
-    parser.add_argument("--laws", default=None,
-                        help="comma-separated law names (default: every available law)")
+    parser.add_argument("--laws", nargs="+", default=None,
+                        help="law names, separated by commas or spaces (default: every "
+                             "available law)")
     parser.add_argument("--duration", type=float, default=2.0,
                         help=f"simulated seconds per run, in ({STEADY_SPAN:g}, {MAX_DURATION:g}] "
                              f"(default %(default)s)")
@@ -104,7 +102,7 @@ def _parser() -> argparse.ArgumentParser:
 def _options(args: argparse.Namespace) -> StudyOptions:
     if args.laws is not None:            # given, even empty: checked as given
         from coop_control.laws import check_law_names
-        check_law_names("--laws", _names(args.laws), StudyError)
+        check_law_names("--laws", name_list("--laws", args.laws, StudyError), StudyError)
     limits, given = dict(DEFAULT_LIMITS), {}
     for name, value in args.limit or ():
         if name in given and given[name] != value:
@@ -113,7 +111,7 @@ def _options(args: argparse.Namespace) -> StudyOptions:
         given[name] = limits[name] = value
     return StudyOptions(study_file=args.study, params_file=args.params, cases=args.cases,
                         sampler=args.sampler, seed=args.seed,
-                        laws=() if args.laws is None else _names(args.laws),
+                        laws=() if args.laws is None else name_list("--laws", args.laws, StudyError),
                         duration=args.duration, limits=limits, engine=args.engine,
                         scheduler=args.scheduler, jobs=args.jobs)
 

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn, Sequence
 
+from coop_model.choices import name_list
 from coop_model.stdout import reader_may_leave
 
 from .sweep import (DEFAULT_GAIN_SCALES, DEFAULT_RADIUS_ERRORS_MM, DEFAULT_SCALED_GAINS,
@@ -42,10 +43,6 @@ def _number_list(text: str) -> tuple[float, ...]:
             f"most {MAX_RANGE_POINTS} points), got {text!r}") from None
 
 
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(name.strip() for name in text.split(",") if name.strip())
-
-
 class _Parser(argparse.ArgumentParser):
     """argparse, its errors as a :class:`SweepError` (one line, no usage dump)."""
 
@@ -69,8 +66,9 @@ def _parser() -> argparse.ArgumentParser:
                              f"{MARKER}), which is resumed: its cache is reused and its "
                              f"sweep.csv, summary.json and plots replaced. Any other existing "
                              f"directory is refused and left untouched (default %(default)s)")
-    parser.add_argument("--laws", default=None,
-                        help="comma-separated law names (default: every available law)")
+    parser.add_argument("--laws", nargs="+", default=None,
+                        help="law names, separated by commas or spaces (default: every "
+                             "available law)")
     parser.add_argument("--radius-errors", type=_number_list, default=DEFAULT_RADIUS_ERRORS_MM,
                         help=f"true minus nominal radius in mm: a,b,c or start:stop:step, each "
                              f"in (-nominal radius, {MAX_RADIUS_ERROR_MM:g}] (default "
@@ -78,9 +76,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--gain-scales", type=_number_list, default=DEFAULT_GAIN_SCALES,
                         help=f"gain scale factors, each in (0, {MAX_GAIN_SCALE:g}] "
                              f"(default 0.5,1,2)")
-    parser.add_argument("--scaled-gains", default=",".join(DEFAULT_SCALED_GAINS),
-                        help=f"comma-separated gains the scale multiplies, of "
-                             f"{', '.join(SCALABLE_GAINS)} (default %(default)s)")
+    parser.add_argument("--scaled-gains", nargs="+", default=list(DEFAULT_SCALED_GAINS),
+                        help=f"gains the scale multiplies, separated by commas or spaces, of "
+                             f"{', '.join(SCALABLE_GAINS)} (default {','.join(DEFAULT_SCALED_GAINS)})")
     parser.add_argument("--duration", type=float, default=2.0,
                         help=f"simulated seconds per run, in ({STEADY_SPAN:g}, "
                              f"{MAX_DURATION:g}] (default %(default)s)")
@@ -100,9 +98,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def _grid(args: argparse.Namespace) -> SweepGrid:
     from coop_control.laws import available_laws
-    laws = tuple(available_laws()) if args.laws is None else _names(args.laws)
+    laws = tuple(available_laws()) if args.laws is None else name_list("--laws", args.laws, SweepError)
     return SweepGrid(laws, tuple(args.radius_errors), tuple(args.gain_scales), args.duration,
-                     _names(args.scaled_gains))
+                     name_list("--scaled-gains", args.scaled_gains, SweepError))
 
 
 def _report(result: SweepResult) -> None:

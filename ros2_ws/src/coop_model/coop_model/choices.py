@@ -6,14 +6,31 @@ from __future__ import annotations
 import difflib
 from typing import Iterable, Sequence
 
-__all__ = ["did_you_mean", "check_unique", "check_names"]
+__all__ = ["did_you_mean", "name_list", "check_unique", "check_names"]
 
 
 def did_you_mean(name: object, known: Iterable[str]) -> str:
-    """`` (did you mean 'x'?)`` for the known name closest to ``name``, or ``""`` when
-    none is close (difflib's ratio below 0.6)."""
-    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
+    """`` (did you mean 'x'?)`` for the known name closest to ``name``, whatever their
+    case, or ``""`` when none is close (difflib's ratio below 0.6)."""
+    by_lower = {}
+    for option in known:
+        by_lower.setdefault(str(option).lower(), option)
+    close = difflib.get_close_matches(str(name).lower(), list(by_lower), n=1, cutoff=0.6)
+    return f" (did you mean {by_lower[close[0]]!r}?)" if close else ""
+
+
+def name_list(option: str, values: str | Sequence[str], error: type[Exception]) -> tuple[str, ...]:
+    """The names a list option was given, as one argument or several, each of them
+    comma-separated (``--laws a,b`` is ``--laws a b``); ``error`` for an empty name
+    between two commas (``a,,b``)."""
+    names: list[str] = []
+    for value in [values] if isinstance(values, str) else values:
+        parts = [part.strip() for part in value.split(",")]
+        if len(parts) > 1 and not all(parts):
+            raise error(f"{option}: an empty name in {value!r} (separate the names with "
+                        f"commas or spaces)")
+        names += [part for part in parts if part]
+    return tuple(names)
 
 
 def check_unique(option: str, values: Sequence, error: type[Exception]) -> None:
