@@ -330,6 +330,7 @@ def test_record_refuses_contradicting_options(tmp_path, options, words):
                                 "object_space_force", "install its package"]),
     (["--law", "joint_space", "--switch-at", "1", "--switch-to", "nope"],
      ["--switch-to: unknown control law 'nope'; known laws: "]),
+    (["--switch-at", "1", "--switch-to", "object_space"], ["--switch-to needs --law"]),
 ])
 def test_record_refuses_a_law_no_controller_knows(tmp_path, options, words):
     """The law names the run in `analyze`: a typo would name it wrongly for good."""

@@ -273,6 +273,9 @@ def _record(args: argparse.Namespace, ros_args: list[str]) -> int:
     if args.switch_at is not None and args.duration is not None and args.switch_at > args.duration:
         raise BagError(f"--switch-at must lie in [0, {args.duration}] (the --duration), "
                        f"got {args.switch_at}")
+    if args.switch_to is not None and args.law is None:
+        raise BagError("--switch-to needs --law, the law that runs before the switch (the run's "
+                       "label and the first half of its analysis)")
     _check_laws(args.law, args.switch_to)
     if args.switch_to is not None and args.switch_to == args.law:
         raise BagError(f"--switch-to {args.switch_to}: that law is already running (--law)")
