@@ -153,8 +153,7 @@ def test_the_simulator_refuses_to_run_on_the_clock_it_publishes():
     assert len(lines) == 1 and "'use_sim_time' must be false on the simulator" in lines[0], result.stderr
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGHUP], ids=["ctrl_c", "terminal_closed"])
-def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path, signum):
+def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path):
     processes = {"ik": start("ik", COMMANDS["ik"], tmp_path),
                  "controller": start("controller", COMMANDS["controller"], tmp_path),
                  "sim": start("sim", ["sim_node", "--ros-args", "-p", "duration:=60.0"], tmp_path)}
@@ -165,13 +164,33 @@ def test_ctrl_c_in_the_middle_of_a_run_says_how_far_it_got(tmp_path, signum):
             assert processes["sim"].poll() is None, log.read_text(errors="replace")[-2000:]
             time.sleep(0.1)
         time.sleep(0.5)
-        processes["sim"].send_signal(signum)
+        processes["sim"].send_signal(signal.SIGINT)
         assert processes["sim"].wait(timeout=60) == 0
     finally:
         stop_processes(processes.values())
     lines = [line for line in log.read_text(errors="replace").splitlines() if "interrupted at t = " in line]
     assert len(lines) == 1, log.read_text(errors="replace")[-2000:]
     assert " s of 60 s: " in lines[0] and " s simulated in " in lines[0] and "finished:" not in lines[0]
+
+
+def test_closing_the_terminal_stops_a_run_as_ctrl_c_does(tmp_path):
+    """SIGHUP (the terminal closed): the simulator, stepping on its own in real time,
+    says how far it got and exits 0."""
+    sim = start("sim", ["sim_node", "--ros-args", "-p", "mode:=real_time", "-p", "use_sim_time:=false",
+                        "-p", "wait_for_controller:=false", "-p", "duration:=60.0"], tmp_path)
+    log = tmp_path / "sim.log"
+    try:
+        deadline = time.monotonic() + 120
+        while "real_time simulation" not in log.read_text(errors="replace") and time.monotonic() < deadline:
+            assert sim.poll() is None, log.read_text(errors="replace")[-2000:]
+            time.sleep(0.1)
+        time.sleep(0.5)
+        sim.send_signal(signal.SIGHUP)
+        assert sim.wait(timeout=60) == 0
+    finally:
+        stop_processes([sim])
+    lines = [line for line in log.read_text(errors="replace").splitlines() if "interrupted at t = " in line]
+    assert len(lines) == 1 and " s of 60 s: " in lines[0], log.read_text(errors="replace")[-2000:]
 
 
 def test_a_second_simulator_on_the_graph_is_reported_by_both(tmp_path):
