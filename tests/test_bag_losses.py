@@ -40,8 +40,9 @@ def clock(ns: int) -> bytes:
 def run(counter: LossCounter, stamps: list[int], dropped: set[int], every: int = 100,
         first: int = 0, heard_until: int | None = None) -> None:
     """A simulator run: state k at stamps[k], its diagnostics every ``every`` steps and
-    at the end (``finished``); the recorder sees the states from ``first`` on, but
-    ``dropped``, and nothing after state ``heard_until`` (if given)."""
+    at the end (``finished``); the recorder joins at state ``first`` (it sees states and
+    diagnostics from there on), misses ``dropped``, and hears nothing after state
+    ``heard_until`` (if given)."""
     last = len(stamps) - 1
     for k, stamp in enumerate(stamps):
         if heard_until is not None and k > heard_until:
@@ -50,7 +51,7 @@ def run(counter: LossCounter, stamps: list[int], dropped: set[int], every: int =
             counter.message("/joint_states", state(stamp))
             counter.message("/object/pose", pose(stamp))
             counter.message("/clock", clock(k * PERIOD))
-        if k % every == 0 or k == last:
+        if (k % every == 0 or k == last) and k >= first:    # a late joiner hears them late too
             counter.checkpoint(stamp, k, finished=k == last)
 
 
@@ -101,6 +102,23 @@ def test_a_recorder_that_stopped_hearing_the_simulator_says_its_tail_went_uncoun
     assert describe(counter.report()) == (
         "nothing missed (3 topics checked); the run's end was not recorded (the simulator's "
         "last diagnostics in the bag are at t = 0.700 s): what came after is not counted")
+
+
+def test_a_recorder_that_heard_the_start_but_lost_the_first_states_counts_them_missed():
+    """There from state 0 (its diagnostics say steps 0), frozen until state 437: the
+    states it lost are missed, not a late join."""
+    counter = LossCounter(PERIOD)
+    stamps = [k * PERIOD for k in range(2001)]
+    for k, stamp in enumerate(stamps):
+        if k >= 437:
+            counter.message("/joint_states", state(stamp))
+            counter.message("/object/pose", pose(stamp))
+        if k % 100 == 0 or k == 2000:
+            counter.checkpoint(stamp, k, finished=k == 2000)
+    report = counter.report()
+    assert report["/joint_states"]["expected"] == 2001 and report["/joint_states"]["missed"] == 437
+    assert report["/object/pose"]["missed"] == 0      # optional: counted from its first message
+    assert describe(report) == "missed /joint_states 437"
 
 
 def test_a_recorder_that_joined_late_counts_from_its_first_state():

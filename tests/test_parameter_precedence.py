@@ -102,7 +102,8 @@ def test_a_renamed_node_keeps_its_class_section_and_takes_a_p_scoped_to_either_n
     (["-r", "__node:=x"], {"coop_sim": "x", "coop_controller": "x"}),
     (["-r", "coop_sim:__node:=s2"], {"coop_sim": "s2", "coop_controller": "coop_controller"}),
     (["--remap", "coop_controller:__name:=c2", "-r", "coop_controller:__node:=c3", "-r", "__ns:=/robot"],
-     {"coop_sim": "coop_sim", "coop_controller": "c3"}),
+     {"coop_sim": "coop_sim", "coop_controller": "c2"}),          # rcl takes the first rule
+    (["-r", "coop_sim:__node:=x", "-r", "__node:=y"], {"coop_sim": "x", "coop_controller": "y"}),
 ])
 def test_the_names_nodes_run_under_follow_rcls_node_remaps(rules, running):
     assert running_names(["--ros-args", *rules], ["coop_sim", "coop_controller"]) == running

@@ -64,6 +64,7 @@ def test_unknown_scaled_gain_is_refused_by_the_python_api_too(tmp_path):
     (["--scaled-gains", ","], "--scaled-gains: an empty name in ','"),
     (["--scaled-gains", ""], "--scaled-gains: no gains given"),
     (["--laws", "joint_space,,object_space"], "--laws: an empty name in 'joint_space,,object_space'"),
+    (["--laws", "joint_space objct_space"], "--laws: unknown control law 'objct_space'"),
     (["--scaled-gains", "kp,kp"], "--scaled-gains: 'kp' is listed twice"),
     (["--gain-scales", "0"], "--gain-scales: 0.0 is out of range: gain scales must be finite "
                              "and in (0, 1e+12]"),

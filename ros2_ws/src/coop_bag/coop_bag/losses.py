@@ -13,8 +13,11 @@ feeds it every message it writes).
   every state of each topic the simulator publishes once per step
   (:data:`SIMULATOR_TOPICS`); the difference is what it missed, in either mode.  A topic is counted
   from the first checkpoint at or after its first message (the simulator starts an
-  optional topic only once it sees a subscriber); a count that goes back (a new
-  simulator run) closes one segment and opens the next.
+  optional topic only once it sees a subscriber), but ``joint_states``, which goes out
+  from the first state, from the run's first checkpoint when the recording holds it
+  (steps 0: the recorder was there from the start, so a head it lost, frozen or
+  overloaded, is missed, not a late join); a count that goes back (a new simulator
+  run) closes one segment and opens the next.
 - **The run's end.** What came after the last checkpoint recorded cannot be counted:
   a recorder that stopped hearing the simulator (frozen, overloaded, stopped early)
   would otherwise report its lost tail as nothing missed.  Each simulator-counted
@@ -45,6 +48,8 @@ SIMULATOR_TOPICS = frozenset({"/joint_states", "/object/pose", "/object/twist",
 #: topics with one message per step, on the step grid in lock-step (``/clock``, simulated
 #: time, in real time too)
 STEP_TOPICS = SIMULATOR_TOPICS | {"/clock", "/effort_commands", "/controller/object_space_error"}
+#: the simulator topic published from a run's first state whoever subscribes
+FROM_THE_START = "/joint_states"
 
 
 @dataclass
@@ -68,9 +73,13 @@ class _Segment:
         if not self.checkpoints:
             return result
         last_stamp, last_steps = self.checkpoints[-1]
+        heard_the_start = self.checkpoints[0][1] == 0
         for topic, stamps in self.stamps.items():
             first = stamps[0]
-            start = next(((s, k) for s, k in self.checkpoints if s >= first), None)
+            if topic == FROM_THE_START and heard_the_start:
+                start = self.checkpoints[0]
+            else:
+                start = next(((s, k) for s, k in self.checkpoints if s >= first), None)
             if start is None or start[0] >= last_stamp:
                 continue
             ordered = np.sort(np.frombuffer(stamps, dtype=np.int64))

@@ -21,15 +21,15 @@ def did_you_mean(name: object, known: Iterable[str]) -> str:
 
 def name_list(option: str, values: str | Sequence[str], error: type[Exception]) -> tuple[str, ...]:
     """The names a list option was given, as one argument or several, each of them
-    comma-separated (``--laws a,b`` is ``--laws a b``); ``error`` for an empty name
-    between two commas (``a,,b``)."""
+    separated by commas or spaces (``--laws a,b`` is ``--laws a b`` and ``--laws "a b"``);
+    ``error`` for an empty name between two commas (``a,,b``)."""
     names: list[str] = []
     for value in [values] if isinstance(values, str) else values:
         parts = [part.strip() for part in value.split(",")]
         if len(parts) > 1 and not all(parts):
             raise error(f"{option}: an empty name in {value!r} (separate the names with "
                         f"commas or spaces)")
-        names += [part for part in parts if part]
+        names += [word for part in parts for word in part.split()]
     return tuple(names)
 
 

@@ -23,9 +23,9 @@ def scoped(name: str) -> tuple[str, str]:
 
 def running_names(ros_arguments: Sequence[str], names: Sequence[str]) -> dict[str, str]:
     """The name each node of ``names`` runs under, after the ``-r [NODE:]__node:=NEW``
-    rules of ``ros_arguments`` (the last that applies; ``NODE:`` limits a rule to the
-    node of that original name), as rcl renames it."""
-    running = {name: name for name in names}
+    rules of ``ros_arguments`` (the first that applies, as rcl takes it; ``NODE:``
+    limits a rule to the node of that original name)."""
+    running: dict[str, str] = {}
     for flag, rule in zip(ros_arguments, ros_arguments[1:]):
         if flag not in ("-r", "--remap"):
             continue
@@ -34,8 +34,8 @@ def running_names(ros_arguments: Sequence[str], names: Sequence[str]) -> dict[st
         if sep and what in ("__node", "__name"):
             for name in names:
                 if node in ("", name):
-                    running[name] = new
-    return running
+                    running.setdefault(name, new)
+    return {name: running.get(name, name) for name in names}
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequ
     (``running``: section -> name) and must be one of its parameters."""
     section_of = {**{name: section for section, name in running.items()},
                   **{section: section for section in sections}}
-    _refuse_foreign(command_line, list(dict.fromkeys([*sections, *running.values()])))
+    _refuse_foreign(command_line, running)
     known = sorted({p.name for section in sections for p in schema.parameters_of(section)})
     for kind, value in command_line.sources:
         if kind != "param":
@@ -75,13 +75,16 @@ def check_hosted_assignments(command_line: CommandLineParameters, sections: Sequ
                                  f"(docs/parameters.md)")
 
 
-def _refuse_foreign(command_line: CommandLineParameters, node_names: Sequence[str]) -> None:
-    """A ``-p NODE:name`` for a node this process does not run is a ParameterError (rcl
+def _refuse_foreign(command_line: CommandLineParameters, running: Mapping[str, str]) -> None:
+    """A ``-p NODE:name`` for a node this process does not run (``running``: section ->
+    the name its node runs under; either name is a node's) is a ParameterError (rcl
     would drop it without a word)."""
-    foreign = command_line.foreign(node_names)
+    foreign = command_line.foreign([*running, *running.values()])
     if foreign is not None:
+        nodes = [name if name == section else f"{name} (section {section})"
+                 for section, name in running.items()]
         raise ParameterError(f"-p {foreign}: names node '{scoped(foreign)[0]}', but this "
-                             f"process runs only {' and '.join(node_names)}")
+                             f"process runs only {' and '.join(nodes)}")
 
 
 def descriptor(parameter: schema.Parameter, section: str) -> ParameterDescriptor:
@@ -156,7 +159,7 @@ def declare_parameters(node: Node, section: str, shared: bool = True) -> dict[st
     naming it."""
     command_line, hosted = _COMMAND_LINES.get(node.context, (None, False))
     if command_line and not hosted:     # (check_hosted_assignments checks a hosted node's)
-        _refuse_foreign(command_line, list(dict.fromkeys([node.get_name(), section])))
+        _refuse_foreign(command_line, {section: node.get_name()})
     given = (command_line.resolve(node.get_name(), node.get_namespace(), section)
              if command_line else {})
     if hosted:       # another hosted node's -p (check_hosted_assignments refused the rest)
