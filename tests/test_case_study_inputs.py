@@ -140,7 +140,6 @@ def test_processes_with_a_copy_of_the_shipped_file_run_and_label_the_law_asked_f
 
 
 def test_a_switch_run_is_recorded_as_such_and_analysed_beside_a_run_of_its_first_law(tmp_path):
-    import json
     assert main(["run", "--law", "joint_space", "--record", str(tmp_path / "plain")]) == 0
     assert main(["run", "--law", "joint_space", "--switch-at", "1.0", "--switch-to", "object_space",
                  "--record", str(tmp_path / "switched")]) == 0

@@ -47,7 +47,6 @@ def check_ros_args(ros_args: Sequence[str], node_name: str) -> None:
     (``-p name:=v`` or ``-p NODE:name:=v``, NODE this node, perhaps renamed with
     ``-r __node:=``) and each key of the node's section of a ``--params-file`` names one
     of its parameters (rcl would drop any other silently)."""
-    
     from rclpy.impl.implementation_singleton import rclpy_implementation as rcl
     from rclpy.utilities import remove_ros_args
 

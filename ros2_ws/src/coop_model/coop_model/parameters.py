@@ -157,7 +157,6 @@ def check_sections(sections: Mapping[str, Mapping[str, Any]], source: str,
                    node_name: str | None = None, namespace: str = "/") -> None:
     """:func:`check_parameter_file` on a parameter file's sections ({section: flattened
     parameters}) read from ``source`` (named in the error)."""
-    
     from . import schema
     own = set(node_sections(node_name, namespace)) if node_name else set()
     problems: list[str] = []

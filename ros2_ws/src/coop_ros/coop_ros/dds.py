@@ -13,9 +13,11 @@ A reliable writer asks for its readers' acknowledgements (a heartbeat) every 3 s
 default: a simulator ending its run waited that long (up to its 1 s timeout per topic,
 then exited unconfirmed) for a recorder in another process to acknowledge its last
 messages, and a lost message waited as long for its repair.  The profile's writers
-send one every :data:`HEARTBEAT_PERIOD` s while they hold unacknowledged messages.  A profile the user chose
-(``FASTRTPS_DEFAULT_PROFILES_FILE``, ``DEFAULT_FASTRTPS_PROFILES.xml`` in the working
-directory, ``SKIP_DEFAULT_XML_FILE``) or another middleware is left alone.
+send one every 0.05 s (``heartbeatPeriod``) while they hold unacknowledged messages.
+
+A profile the user chose (``FASTRTPS_DEFAULT_PROFILES_FILE``,
+``DEFAULT_FASTRTPS_PROFILES.xml`` in the working directory, ``SKIP_DEFAULT_XML_FILE``)
+or another middleware is left alone.
 """
 from __future__ import annotations
 
@@ -23,14 +25,12 @@ import os
 from pathlib import Path
 from typing import MutableMapping, Sequence
 
-__all__ = ["PROFILE", "ANNOUNCEMENT_PERIOD", "HEARTBEAT_PERIOD", "DISCOVERY_SETTLE",
-           "use_project_profile", "participant_of"]
+__all__ = ["PROFILE", "ANNOUNCEMENT_PERIOD", "DISCOVERY_SETTLE", "use_project_profile",
+           "participant_of"]
 
 PROFILE = Path(__file__).with_name("fastdds_profile.xml")
 #: [s] the profile's ``leaseAnnouncement``
 ANNOUNCEMENT_PERIOD = 0.25
-#: [s] the profile's data writers' ``heartbeatPeriod``
-HEARTBEAT_PERIOD = 0.05
 #: [s] from a participant's appearance until every running process has matched it:
 #: one announcement period, plus the endpoint exchange, with margin for a loaded machine
 DISCOVERY_SETTLE = 0.75
