@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import signal
-import time
+from pathlib import Path
 
 import pytest
 
@@ -30,13 +30,22 @@ def test_every_executable_is_a_console_script_of_coop_ros_console():
     assert all(callable(getattr(console, name)) for name in EXECUTABLES)
 
 
+def _loading_the_module(process) -> bool:
+    try:
+        return "_yaml." in Path(f"/proc/{process.pid}/maps").read_text()
+    except OSError:
+        return False
+
+
 @pytest.mark.parametrize("command", [["sim_node"], ["controller_node"], ["case_study", "run"],
                                      ["coop_bag", "info", "no_such_bag"], ["coop_sweep", "-h"]])
 def test_a_ctrl_c_during_start_up_ends_quietly_with_status_130(command, tmp_path):
-    """Before: a KeyboardInterrupt traceback from inside rclpy's import, 20 to 60 lines."""
-    started = time.monotonic()
-    done = ctrl_c([str(VENV_BIN / command[0]), *command[1:]],
-                  lambda _: time.monotonic() - started >= 0.15, env=ros_env())
+    """Before: a KeyboardInterrupt traceback from inside rclpy's import, 20 to 60 lines.
+    The Ctrl-C comes once the executable's module is loading (PyYAML's library mapped:
+    the project's modules import it, ``coop_ros.console`` does not), not at a fixed time:
+    on a loaded machine Python's own start-up, before any of the project's code, can
+    outlast any delay (the limitation the README states)."""
+    done = ctrl_c([str(VENV_BIN / command[0]), *command[1:]], _loading_the_module, env=ros_env())
     # 130: interrupted in Python; -SIGINT: before the interpreter could catch it
     assert done.returncode in (console.INTERRUPTED, -signal.SIGINT), done
     assert "Traceback" not in done.stderr and "KeyboardInterrupt" not in done.stderr, done.stderr
